@@ -1,0 +1,41 @@
+"""torchcotan: the n-dimensional cotangent Laplacian for PyTorch.
+
+L is positive semidefinite (``L_ij = -w_ij``, ``L_ii = sum_j w_ij``); libigl's ``cotmatrix`` is -L.
+"""
+
+from ._backend import get_backend, use_backend
+from .functional import (
+    apply_laplacian,
+    cotan_laplacian,
+    cotan_laplacian_intrinsic,
+    cotan_weights,
+    cotan_weights_intrinsic,
+    dirichlet_energy,
+    mass_matrix,
+    simplex_edge_order,
+    simplex_volumes,
+    squared_edge_lengths,
+)
+from .packing import PackedMeshes, pack
+from .simplex_mesh import SimplexMesh
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PackedMeshes",
+    "SimplexMesh",
+    "__version__",
+    "apply_laplacian",
+    "cotan_laplacian",
+    "cotan_laplacian_intrinsic",
+    "cotan_weights",
+    "cotan_weights_intrinsic",
+    "dirichlet_energy",
+    "get_backend",
+    "mass_matrix",
+    "pack",
+    "simplex_edge_order",
+    "simplex_volumes",
+    "squared_edge_lengths",
+    "use_backend",
+]

@@ -1,0 +1,113 @@
+"""Every input check of the public API, in one place; messages say what was expected and what came."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor
+
+_INT_DTYPES = (torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8)
+
+
+def _describe(x: Any) -> str:
+    if isinstance(x, Tensor):
+        return f"a {x.dtype} tensor of shape {tuple(x.shape)}"
+    return f"{type(x).__name__}"
+
+
+def check_simplices(simplices: Any, num_verts: int | None = None) -> Tensor:
+    """Validate simplices (S, n+1) of integer indices; return them as contiguous int64."""
+    if not isinstance(simplices, Tensor):
+        raise TypeError(f"simplices must be a torch.Tensor of integer indices, got {_describe(simplices)}")
+    if simplices.dtype not in _INT_DTYPES:
+        raise TypeError(f"simplices must have an integer dtype (int64 or int32), got {simplices.dtype}")
+    if simplices.ndim != 2 or simplices.shape[1] < 2:
+        raise ValueError(
+            f"simplices must have shape (S, n+1) with n >= 1, got {tuple(simplices.shape)}"
+        )
+    if num_verts is not None:
+        check_num_verts(num_verts)
+    if simplices.numel():
+        lo, hi = int(simplices.min()), int(simplices.max())
+        bound = num_verts if num_verts is not None else None
+        if lo < 0 or (bound is not None and hi >= bound):
+            raise ValueError(
+                f"simplices index out of range: expected values in [0, {bound if bound is not None else 'V'}), "
+                f"got values in [{lo}, {hi}]"
+            )
+    return simplices.to(torch.int64).contiguous()
+
+
+def check_num_verts(num_verts: Any) -> int:
+    if isinstance(num_verts, bool) or not isinstance(num_verts, int) or num_verts < 0:
+        raise ValueError(f"num_verts must be a non-negative int, got {num_verts!r}")
+    return num_verts
+
+
+def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tuple[Tensor, bool]:
+    """Validate verts (V, m) or (B, V, m); return them as (B, V, m) and whether a batch was given."""
+    if not isinstance(verts, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {_describe(verts)}")
+    if not verts.is_floating_point():
+        raise TypeError(f"{name} must have a floating dtype (float32 or float64), got {verts.dtype}")
+    if verts.ndim not in (2, 3):
+        raise ValueError(f"{name} must have shape (V, m) or (B, V, m), got {tuple(verts.shape)}")
+    if verts.shape[-2] != num_verts:
+        raise ValueError(
+            f"{name} must have {num_verts} vertices (shape (..., {num_verts}, m)), got shape "
+            f"{tuple(verts.shape)}; pass num_verts to cover unreferenced vertices"
+        )
+    m = verts.shape[-1]
+    if n > m:
+        raise ValueError(
+            f"an n-simplex needs ambient dimension m >= n: simplices have n = {n}, {name} have m = {m}"
+        )
+    if verts.numel() and not bool(torch.isfinite(verts).all()):
+        raise ValueError(f"{name} must be finite, got NaN or Inf coordinates")
+    batched = verts.ndim == 3
+    return (verts if batched else verts.unsqueeze(0)), batched
+
+
+def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> tuple[Tensor, bool]:
+    """Validate a per-vertex field (V, C) or (B, V, C); return it as (B', V, C) and batchedness."""
+    if not isinstance(X, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {_describe(X)}")
+    if not X.is_floating_point():
+        raise TypeError(f"{name} must have a floating dtype, got {X.dtype}")
+    if X.ndim not in (2, 3) or X.shape[-2] != num_verts:
+        raise ValueError(
+            f"{name} must have shape ({num_verts}, C) or (B, {num_verts}, C), got {tuple(X.shape)}"
+        )
+    if X.ndim == 3 and batch is not None and X.shape[0] not in (1, batch):
+        raise ValueError(
+            f"{name} has batch size {X.shape[0]} but verts has batch size {batch}: they must match"
+        )
+    return (X if X.ndim == 3 else X.unsqueeze(0)), X.ndim == 3
+
+
+def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]:
+    """Validate squared edge lengths (S, P) or (B, S, P), P = n(n+1)/2."""
+    P = n * (n + 1) // 2
+    if not isinstance(sq, Tensor):
+        raise TypeError(f"sq_lengths must be a torch.Tensor, got {_describe(sq)}")
+    if not sq.is_floating_point():
+        raise TypeError(f"sq_lengths must have a floating dtype, got {sq.dtype}")
+    if sq.ndim not in (2, 3) or sq.shape[-2:] != (num_simplices, P):
+        raise ValueError(
+            f"sq_lengths must have shape ({num_simplices}, {P}) or (B, {num_simplices}, {P}) "
+            f"(one entry per local edge of each {n}-simplex, in simplex_edge_order({n})), "
+            f"got {tuple(sq.shape)}"
+        )
+    if sq.numel():
+        if not bool(torch.isfinite(sq).all()):
+            raise ValueError("sq_lengths must be finite, got NaN or Inf")
+        if bool((sq < 0).any()):
+            raise ValueError("sq_lengths must be non-negative (squared lengths), got negative values")
+    return (sq if sq.ndim == 3 else sq.unsqueeze(0)), sq.ndim == 3
+
+
+def check_mass_kind(kind: Any) -> str:
+    if kind not in ("lumped", "full"):
+        raise ValueError(f'kind must be "lumped" or "full", got {kind!r}')
+    return str(kind)

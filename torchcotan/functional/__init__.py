@@ -1,0 +1,27 @@
+"""Pure functions on tensors: cotan weights, Laplacians, mass matrices, volumes, energies."""
+
+from .edges import simplex_edge_order
+from .laplacian import (
+    apply_laplacian,
+    cotan_laplacian,
+    cotan_laplacian_intrinsic,
+    cotan_weights,
+    cotan_weights_intrinsic,
+    dirichlet_energy,
+    mass_matrix,
+    simplex_volumes,
+    squared_edge_lengths,
+)
+
+__all__ = [
+    "apply_laplacian",
+    "cotan_laplacian",
+    "cotan_laplacian_intrinsic",
+    "cotan_weights",
+    "cotan_weights_intrinsic",
+    "dirichlet_energy",
+    "mass_matrix",
+    "simplex_edge_order",
+    "simplex_volumes",
+    "squared_edge_lengths",
+]

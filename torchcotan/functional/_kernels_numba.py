@@ -1,0 +1,409 @@
+"""Fused per-simplex kernels for the CPU, compiled with numba.
+
+Every kernel loops over simplices and does, for one simplex, exactly what ``_kernels_torch`` does
+for a whole batch with tensor ops; the two are tested against each other. Local work is always
+done in float64, whatever the input dtype, which is what keeps float32 slivers accurate.
+
+Conventions shared by all kernels (see MATH.md):
+- a simplex has k = n + 1 vertices p_0..p_n; ``E`` holds the rows e_a = p_{a+1} - p_0 (n x m);
+- ``E^T = Q R`` (modified Gram-Schmidt), so ``G = E E^T = R^T R``;
+- ``U = R^{-1}``; the rows t_a of ``U`` satisfy g_a . g_b = t_a . t_b for the barycentric
+  gradients g of vertices 1..n, and t for vertex 0 is minus their sum;
+- the local weight of pair (a, b) is w_ab = -V t_a . t_b (the cotan weight with its 1/(n(n-1))
+  factor included); pairs are listed in ``simplex_edge_order(n)`` order;
+- a simplex whose relative volume sqrt(det G) / prod |e_a| is <= ``tol`` is degenerate: it gets
+  zero volume, zero weights and zero gradient.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+_CHUNK = 2048  # simplices per work item: amortises scratch allocation, keeps threads busy
+
+_INVALID = np.int8(2)
+_DEGENERATE = np.int8(1)
+
+
+@nb.njit(cache=True, inline="always")
+def _factorial(n: int) -> float:
+    f = 1.0
+    for i in range(2, n + 1):
+        f *= i
+    return f
+
+
+@nb.njit(cache=True, inline="always")
+def _load_edges(verts, simp, s, E) -> None:  # type: ignore[no-untyped-def]
+    n, m = E.shape
+    i0 = simp[s, 0]
+    for a in range(n):
+        ia = simp[s, a + 1]
+        for c in range(m):
+            E[a, c] = np.float64(verts[ia, c]) - np.float64(verts[i0, c])
+
+
+@nb.njit(cache=True, inline="always")
+def _qr(E, Q, R, tol) -> tuple[float, bool]:  # type: ignore[no-untyped-def]
+    """Fill Q (rows q_j) and upper-triangular R with E^T = Q^T R; return (sqrt det G, valid)."""
+    n, m = E.shape
+    sqrtdet = 1.0
+    scale = 1.0
+    for j in range(n):
+        nrm2 = 0.0
+        for c in range(m):
+            Q[j, c] = E[j, c]
+            nrm2 += E[j, c] * E[j, c]
+        scale *= math.sqrt(nrm2)
+        for i in range(j):  # modified Gram-Schmidt: R is backward stable without re-orthogonalising
+            r = 0.0
+            for c in range(m):
+                r += Q[i, c] * Q[j, c]
+            R[i, j] = r
+            for c in range(m):
+                Q[j, c] -= r * Q[i, c]
+        nv = 0.0
+        for c in range(m):
+            nv += Q[j, c] * Q[j, c]
+        nv = math.sqrt(nv)
+        R[j, j] = nv
+        sqrtdet *= nv
+        if nv > 0.0:
+            inv = 1.0 / nv
+            for c in range(m):
+                Q[j, c] *= inv
+        for i in range(j + 1, n):
+            R[i, j] = 0.0
+    return sqrtdet, sqrtdet > tol * scale
+
+
+@nb.njit(cache=True, inline="always")
+def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]:  # type: ignore[no-untyped-def]
+    """Cholesky G = R^T R of the Gram matrix built from squared edge lengths of one simplex.
+
+    Returns (sqrt det G, status) with status 0 valid, 1 degenerate, 2 not realisable
+    (a squared height clearly negative: the Cayley-Menger / triangle inequalities fail).
+    """
+    n = R.shape[0]
+    sqrtdet = 1.0
+    neg_tol = math.sqrt(tol)
+    status = np.int8(0)
+    for j in range(n):
+        gjj = sq[pair_index[0, j + 1]]
+        for i in range(j + 1):
+            if i == j:
+                gij = gjj
+            else:
+                gij = 0.5 * (sq[pair_index[0, i + 1]] + gjj - sq[pair_index[i + 1, j + 1]])
+            acc = gij
+            for k in range(i):
+                acc -= R[k, i] * R[k, j]
+            if i < j:
+                R[i, j] = acc / R[i, i] if R[i, i] > 0.0 else 0.0
+            else:
+                if acc < -neg_tol * gjj:
+                    return 0.0, _INVALID
+                if acc <= 16.0 * tol * gjj or gjj <= 0.0:
+                    status = _DEGENERATE
+                    R[j, j] = 0.0
+                else:
+                    R[j, j] = math.sqrt(acc)
+                sqrtdet *= R[j, j]
+        for i in range(j + 1, n):
+            R[i, j] = 0.0
+    return sqrtdet, status
+
+
+@nb.njit(cache=True, inline="always")
+def _inverse_rows(R, T) -> None:  # type: ignore[no-untyped-def]
+    """T[1:] = rows of U = R^{-1}; T[0] = -sum of them (the gradient of vertex 0)."""
+    n = R.shape[0]
+    for j in range(n):
+        T[j + 1, j] = 1.0 / R[j, j]
+        for i in range(j - 1, -1, -1):
+            acc = 0.0
+            for k in range(i + 1, j + 1):
+                acc += R[i, k] * T[k + 1, j]
+            T[i + 1, j] = -acc / R[i, i]
+        for i in range(j + 1, n):
+            T[i + 1, j] = 0.0
+    for c in range(n):
+        acc = 0.0
+        for a in range(n):
+            acc += T[a + 1, c]
+        T[0, c] = -acc
+
+
+@nb.njit(cache=True, inline="always")
+def _pair_weights(T, vol, pa, pb, w) -> None:  # type: ignore[no-untyped-def]
+    n = T.shape[1]
+    for p in range(pa.shape[0]):
+        a = pa[p]
+        b = pb[p]
+        acc = 0.0
+        for c in range(n):
+            acc += T[a, c] * T[b, c]
+        w[p] = -vol * acc
+
+
+@nb.njit(cache=True, inline="always")
+def _gram_bar(T, vol, wbar, pa, pb, Kfb, A, Kbar, M, Gbar) -> None:  # type: ignore[no-untyped-def]
+    """Gbar = V (<Kbar, A>/2 A - A Kbar A) for the upstream gradient wbar of the pair weights."""
+    n = T.shape[1]
+    k = n + 1
+    for a in range(k):
+        for b in range(k):
+            Kfb[a, b] = 0.0
+    for p in range(pa.shape[0]):
+        half = -0.5 * wbar[p]
+        Kfb[pa[p], pb[p]] = half
+        Kfb[pb[p], pa[p]] = half
+    for i in range(n):
+        for j in range(n):
+            Kbar[i, j] = Kfb[i + 1, j + 1] - Kfb[0, j + 1] - Kfb[i + 1, 0] + Kfb[0, 0]
+            acc = 0.0
+            for c in range(n):
+                acc += T[i + 1, c] * T[j + 1, c]
+            A[i, j] = acc
+    cbar = 0.0
+    for i in range(n):
+        for j in range(n):
+            cbar += Kbar[i, j] * A[i, j]
+    for i in range(n):  # M = Kbar A
+        for j in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += Kbar[i, c] * A[c, j]
+            M[i, j] = acc
+    for i in range(n):  # Gbar = V (cbar/2 A - A M)
+        for j in range(n):
+            acc = 0.0
+            for c in range(n):
+                acc += A[i, c] * M[c, j]
+            Gbar[i, j] = vol * (0.5 * cbar * A[i, j] - acc)
+
+
+@nb.njit(cache=True, inline="always")
+def _part_range(part, nparts, S):  # type: ignore[no-untyped-def]
+    return (S * part) // nparts, (S * (part + 1)) // nparts
+
+
+@nb.njit(cache=True, parallel=True)
+def edge_weights_forward(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
+    """Accumulate pair weights into edges: partial (nparts, B, E), zeroed, one slab per part.
+
+    Simplices are split into nparts contiguous ranges, each summed into its own slab, so the
+    result (the sum of the slabs) does not depend on thread scheduling.
+    """
+    nparts, B, _ = partial.shape
+    S, k = simp.shape
+    n = k - 1
+    m = verts.shape[2]
+    P = pa.shape[0]
+    nfact = _factorial(n)
+    for job in nb.prange(nparts * B):
+        part = job // B
+        bi = job % B
+        s0, s1 = _part_range(part, nparts, S)
+        E = np.empty((n, m))
+        Q = np.empty((n, m))
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        w = np.empty(P)
+        vb = verts[bi]
+        out = partial[part, bi]
+        for s in range(s0, s1):
+            _load_edges(vb, simp, s, E)
+            sqrtdet, valid = _qr(E, Q, R, tol)
+            if not valid:
+                continue
+            _inverse_rows(R, T)
+            _pair_weights(T, sqrtdet / nfact, pa, pb, w)
+            for p in range(P):
+                out[pair_edge[s, p]] += w[p]
+
+
+@nb.njit(cache=True, parallel=True)
+def volumes_forward(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
+    """Volumes (B, S) from verts (B, V, m) and simplices (S, n+1)."""
+    B = verts.shape[0]
+    S, k = simp.shape
+    n = k - 1
+    m = verts.shape[2]
+    nfact = _factorial(n)
+    nchunks = (S + _CHUNK - 1) // _CHUNK
+    for job in nb.prange(B * nchunks):
+        bi = job // nchunks
+        c0 = (job % nchunks) * _CHUNK
+        E = np.empty((n, m))
+        Q = np.empty((n, m))
+        R = np.empty((n, n))
+        vb = verts[bi]
+        for s in range(c0, min(S, c0 + _CHUNK)):
+            _load_edges(vb, simp, s, E)
+            sqrtdet, valid = _qr(E, Q, R, tol)
+            vol_out[bi, s] = sqrtdet / nfact if valid else 0.0
+
+
+@nb.njit(cache=True, parallel=True)
+def edge_weights_backward(verts, simp, pair_edge, pa, pb, tol, wbar, partial):  # type: ignore[no-untyped-def]
+    """Vertex gradients for upstream edge-weight gradients wbar (B, E): partial (nparts, B, V, m)."""
+    nparts, B, _, m = partial.shape
+    S, k = simp.shape
+    n = k - 1
+    P = pa.shape[0]
+    nfact = _factorial(n)
+    for job in nb.prange(nparts * B):
+        part = job // B
+        bi = job % B
+        s0, s1 = _part_range(part, nparts, S)
+        E = np.empty((n, m))
+        Q = np.empty((n, m))
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        Kfb = np.empty((k, k))
+        A = np.empty((n, n))
+        Kbar = np.empty((n, n))
+        M = np.empty((n, n))
+        Gbar = np.empty((n, n))
+        wb = np.empty(P)
+        vb = verts[bi]
+        out = partial[part, bi]
+        for s in range(s0, s1):
+            _load_edges(vb, simp, s, E)
+            sqrtdet, valid = _qr(E, Q, R, tol)
+            if not valid:
+                continue
+            _inverse_rows(R, T)
+            for p in range(P):
+                wb[p] = wbar[bi, pair_edge[s, p]]
+            _gram_bar(T, sqrtdet / nfact, wb, pa, pb, Kfb, A, Kbar, M, Gbar)
+            i0 = simp[s, 0]
+            for c in range(m):  # Ebar = 2 Gbar E; pbar_{a+1} = Ebar_a, pbar_0 = -sum
+                total = 0.0
+                for a in range(n):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += Gbar[a, j] * E[j, c]
+                    out[simp[s, a + 1], c] += 2.0 * acc
+                    total += 2.0 * acc
+                out[i0, c] -= total
+
+
+@nb.njit(cache=True, parallel=True)
+def volumes_backward(verts, simp, pa, pb, tol, volbar, partial):  # type: ignore[no-untyped-def]
+    """The note's eq. (1), grad_{p_a} V = sum_b w_ab (p_a - p_b), times volbar (B, S).
+
+    Accumulates into partial (nparts, B, V, m), zeroed, one slab per contiguous simplex range.
+    """
+    nparts, B, _, m = partial.shape
+    S, k = simp.shape
+    n = k - 1
+    P = pa.shape[0]
+    nfact = _factorial(n)
+    for job in nb.prange(nparts * B):
+        part = job // B
+        bi = job % B
+        s0, s1 = _part_range(part, nparts, S)
+        E = np.empty((n, m))
+        Q = np.empty((n, m))
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        w = np.empty(P)
+        vb = verts[bi]
+        out = partial[part, bi]
+        for s in range(s0, s1):
+            _load_edges(vb, simp, s, E)
+            sqrtdet, valid = _qr(E, Q, R, tol)
+            if not valid:
+                continue
+            _inverse_rows(R, T)
+            _pair_weights(T, sqrtdet / nfact, pa, pb, w)
+            g = volbar[bi, s]
+            for p in range(P):
+                a = pa[p]
+                b = pb[p]
+                ia = simp[s, a]
+                ib = simp[s, b]
+                for c in range(m):
+                    # p_a - p_b, with p_x - p_0 = E[x-1] (and 0 for x = 0)
+                    d = (E[a - 1, c] if a > 0 else 0.0) - E[b - 1, c]
+                    out[ia, c] += g * w[p] * d
+                    out[ib, c] -= g * w[p] * d
+
+
+@nb.njit(cache=True, parallel=True)
+def intrinsic_forward(sq, pa, pb, pair_index, tol, w_out, vol_out, status_out):  # type: ignore[no-untyped-def]
+    """Pair weights and volumes (B, S, P), (B, S) from squared edge lengths (B, S, P)."""
+    B, S, P = sq.shape
+    k = pair_index.shape[0]
+    n = k - 1
+    nfact = _factorial(n)
+    nchunks = (S + _CHUNK - 1) // _CHUNK
+    for job in nb.prange(B * nchunks):
+        bi = job // nchunks
+        c0 = (job % nchunks) * _CHUNK
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        w = np.empty(P)
+        row = np.empty(P)
+        for s in range(c0, min(S, c0 + _CHUNK)):
+            for p in range(P):
+                row[p] = np.float64(sq[bi, s, p])
+            sqrtdet, status = _cholesky_from_sq_lengths(row, pair_index, R, tol)
+            status_out[bi, s] = status
+            if status != 0:
+                vol_out[bi, s] = 0.0
+                for p in range(P):
+                    w_out[bi, s, p] = 0.0
+                continue
+            vol = sqrtdet / nfact
+            vol_out[bi, s] = vol
+            _inverse_rows(R, T)
+            _pair_weights(T, vol, pa, pb, w)
+            for p in range(P):
+                w_out[bi, s, p] = w[p]
+
+
+@nb.njit(cache=True, parallel=True)
+def intrinsic_backward(sq, pa, pb, pair_index, tol, wbar, sqbar_out):  # type: ignore[no-untyped-def]
+    """Gradient (B, S, P) with respect to the squared edge lengths for upstream wbar."""
+    B, S, P = sq.shape
+    k = pair_index.shape[0]
+    n = k - 1
+    nfact = _factorial(n)
+    nchunks = (S + _CHUNK - 1) // _CHUNK
+    for job in nb.prange(B * nchunks):
+        bi = job // nchunks
+        c0 = (job % nchunks) * _CHUNK
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        Kfb = np.empty((k, k))
+        A = np.empty((n, n))
+        Kbar = np.empty((n, n))
+        M = np.empty((n, n))
+        Gbar = np.empty((n, n))
+        wb = np.empty(P)
+        row = np.empty(P)
+        for s in range(c0, min(S, c0 + _CHUNK)):
+            for p in range(P):
+                row[p] = np.float64(sq[bi, s, p])
+                sqbar_out[bi, s, p] = 0.0
+            sqrtdet, status = _cholesky_from_sq_lengths(row, pair_index, R, tol)
+            if status != 0:
+                continue
+            _inverse_rows(R, T)
+            for p in range(P):
+                wb[p] = wbar[bi, s, p]
+            _gram_bar(T, sqrtdet / nfact, wb, pa, pb, Kfb, A, Kbar, M, Gbar)
+            # G_ij = (l_0i + l_0j - l_ij) / 2 (vertices i+1, j+1), G_ii = l_0i
+            for i in range(n):
+                acc = 0.0
+                for j in range(n):
+                    acc += Gbar[i, j]
+                sqbar_out[bi, s, pair_index[0, i + 1]] = acc
+                for j in range(i + 1, n):
+                    sqbar_out[bi, s, pair_index[i + 1, j + 1]] = -0.5 * (Gbar[i, j] + Gbar[j, i])

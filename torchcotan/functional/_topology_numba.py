@@ -1,0 +1,163 @@
+"""Mesh connectivity in O(S) passes, compiled with numba: unique edges and the CSR layout of L.
+
+``torch.unique`` sorts all S * n(n+1)/2 local pairs (0.3 s for a million tetrahedra on two cores);
+a bucket pass over the lower endpoint followed by a tiny sort per vertex does the same work in a
+fraction of that and also yields, for free, the row layout used to assemble the coalesced matrix.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def _bucket_pairs(simp, pa, pb, V):  # type: ignore[no-untyped-def]
+    S = simp.shape[0]
+    P = pa.shape[0]
+    count = np.zeros(V + 1, dtype=np.int64)
+    for s in range(S):
+        for p in range(P):
+            a = simp[s, pa[p]]
+            b = simp[s, pb[p]]
+            if a != b:
+                count[min(a, b) + 1] += 1
+    ptr = np.cumsum(count)
+    fill = ptr[:-1].copy()
+    hi = np.empty(ptr[-1], dtype=np.int64)
+    src = np.empty(ptr[-1], dtype=np.int64)
+    for s in range(S):
+        for p in range(P):
+            a = simp[s, pa[p]]
+            b = simp[s, pb[p]]
+            if a != b:
+                lo = min(a, b)
+                hi[fill[lo]] = max(a, b)
+                src[fill[lo]] = s * P + p
+                fill[lo] += 1
+    return ptr, hi, src
+
+
+@nb.njit(cache=True, inline="always")
+def _collect(ptr, hi, lo, mark, buf):  # type: ignore[no-untyped-def]
+    """Distinct upper endpoints of vertex lo into buf (unsorted); returns how many."""
+    u = 0
+    for pos in range(ptr[lo], ptr[lo + 1]):
+        h = hi[pos]
+        if mark[h] < 0:
+            mark[h] = 0
+            buf[u] = h
+            u += 1
+    return u
+
+
+@nb.njit(cache=True, parallel=True)
+def build_edges(simp, pa, pb, V, nthreads):  # type: ignore[no-untyped-def]
+    """Unique edges (E, 2), lo < hi, lexicographic; pair_edge (S, P) (E for a repeated vertex);
+    and edge_ptr (V + 1): edges of lower endpoint i are edge_ptr[i]:edge_ptr[i+1]."""
+    S = simp.shape[0]
+    P = pa.shape[0]
+    ptr, hi, src = _bucket_pairs(simp, pa, pb, V)
+    widest = 0
+    for i in range(V):
+        widest = max(widest, ptr[i + 1] - ptr[i])
+    nparts = max(1, min(nthreads, V // 1024))
+    ucount = np.zeros(V + 1, dtype=np.int64)
+    for part in nb.prange(nparts):
+        mark = np.full(V, -1, dtype=np.int64)
+        buf = np.empty(widest, dtype=np.int64)
+        for lo in range((V * part) // nparts, (V * (part + 1)) // nparts):
+            u = _collect(ptr, hi, lo, mark, buf)
+            for t in range(u):
+                mark[buf[t]] = -1
+            ucount[lo + 1] = u
+    edge_ptr = np.cumsum(ucount)
+    E = edge_ptr[-1]
+    edges = np.empty((E, 2), dtype=np.int64)
+    pair_edge = np.full(S * P, E, dtype=np.int64)
+    for part in nb.prange(nparts):
+        mark = np.full(V, -1, dtype=np.int64)
+        buf = np.empty(widest, dtype=np.int64)
+        for lo in range((V * part) // nparts, (V * (part + 1)) // nparts):
+            u = _collect(ptr, hi, lo, mark, buf)
+            for t in range(1, u):  # insertion sort: rows hold a handful of neighbours
+                x = buf[t]
+                j = t - 1
+                while j >= 0 and buf[j] > x:
+                    buf[j + 1] = buf[j]
+                    j -= 1
+                buf[j + 1] = x
+            base = edge_ptr[lo]
+            for t in range(u):
+                mark[buf[t]] = t
+                edges[base + t, 0] = lo
+                edges[base + t, 1] = buf[t]
+            for pos in range(ptr[lo], ptr[lo + 1]):
+                pair_edge[src[pos]] = base + mark[hi[pos]]
+            for t in range(u):
+                mark[buf[t]] = -1
+    return edges, pair_edge.reshape(S, P), edge_ptr
+
+
+@nb.njit(cache=True)
+def build_rows(edges, edge_ptr, V):  # type: ignore[no-untyped-def]
+    """Row layout of the symmetric matrix with the edges' pattern plus the diagonal.
+
+    Returns lower_ptr (V + 1) and lower_edge (E) (the edges (j, i), j < i, of row i, sorted by j),
+    row_ptr (V + 1) and the coalesced COO indices (2, 2E + V)."""
+    E = edges.shape[0]
+    lower_count = np.zeros(V + 1, dtype=np.int64)
+    for e in range(E):
+        lower_count[edges[e, 1] + 1] += 1
+    lower_ptr = np.cumsum(lower_count)
+    fill = lower_ptr[:-1].copy()
+    lower_edge = np.empty(E, dtype=np.int64)
+    for e in range(E):  # edges are sorted by their lower endpoint, so rows come out sorted
+        h = edges[e, 1]
+        lower_edge[fill[h]] = e
+        fill[h] += 1
+    row_ptr = np.empty(V + 1, dtype=np.int64)
+    for i in range(V + 1):
+        row_ptr[i] = lower_ptr[i] + edge_ptr[i] + i
+    nnz = 2 * E + V
+    indices = np.empty((2, nnz), dtype=np.int64)
+    for i in range(V):
+        pos = row_ptr[i]
+        for t in range(lower_ptr[i], lower_ptr[i + 1]):
+            indices[0, pos] = i
+            indices[1, pos] = edges[lower_edge[t], 0]
+            pos += 1
+        indices[0, pos] = i
+        indices[1, pos] = i
+        pos += 1
+        for e in range(edge_ptr[i], edge_ptr[i + 1]):
+            indices[0, pos] = i
+            indices[1, pos] = edges[e, 1]
+            pos += 1
+    return lower_ptr, lower_edge, row_ptr, indices
+
+
+@nb.njit(cache=True, parallel=True)
+def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_edge, row_ptr, out):  # type: ignore[no-untyped-def]
+    """Values (B, nnz) of the coalesced symmetric matrix: sign * off (B, E) off the diagonal and,
+    on it, either the row sums of off or diag (B, V)."""
+    B = off.shape[0]
+    V = row_ptr.shape[0] - 1
+    for job in nb.prange(B * V):
+        b = job // V
+        i = job % V
+        pos = row_ptr[i]
+        acc = 0.0
+        for t in range(lower_ptr[i], lower_ptr[i + 1]):
+            x = off[b, lower_edge[t]]
+            out[b, pos] = sign * x
+            acc += x
+            pos += 1
+        dpos = pos
+        pos += 1
+        for e in range(edge_ptr[i], edge_ptr[i + 1]):
+            x = off[b, e]
+            out[b, pos] = sign * x
+            acc += x
+            pos += 1
+        out[b, dpos] = acc if diag_is_row_sum else diag[b, i]

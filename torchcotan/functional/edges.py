@@ -1,0 +1,47 @@
+"""The local edge order of an n-simplex and squared edge lengths."""
+
+from __future__ import annotations
+
+import functools
+
+import torch
+from torch import Tensor
+
+
+@functools.lru_cache(maxsize=None)
+def _edge_order_list(n: int) -> tuple[tuple[int, int], ...]:
+    return tuple((a, b) for a in range(n + 1) for b in range(a + 1, n + 1))
+
+
+def simplex_edge_order(n: int) -> Tensor:
+    """The local edges of an n-simplex: all pairs (a, b) of local vertices with a < b.
+
+    Pairs are listed lexicographically, so for a triangle (n = 2) the order is
+    (0, 1), (0, 2), (1, 2) and for a tetrahedron (0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3).
+    Every per-simplex edge quantity in torchcotan (``squared_edge_lengths``,
+    ``cotan_weights_intrinsic``'s input) uses this order.
+
+    Args:
+        n: the simplex dimension, n >= 1.
+
+    Returns:
+        (n(n+1)/2, 2) int64 tensor of local vertex indices.
+    """
+    if not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"n must be an integer >= 1, got {n!r}")
+    return torch.tensor(_edge_order_list(n), dtype=torch.int64)
+
+
+@functools.lru_cache(maxsize=None)
+def pair_index_table(n: int) -> tuple[tuple[int, ...], ...]:
+    """(n+1) x (n+1) table: entry [a][b] is the position of pair (min, max) in the edge order."""
+    table = [[0] * (n + 1) for _ in range(n + 1)]
+    for p, (a, b) in enumerate(_edge_order_list(n)):
+        table[a][b] = table[b][a] = p
+    return tuple(tuple(row) for row in table)
+
+
+def squared_edge_lengths_unchecked(verts: Tensor, simplices: Tensor) -> Tensor:
+    order = simplex_edge_order(simplices.shape[1] - 1).to(simplices.device)
+    d = verts[..., simplices[:, order[:, 1]], :] - verts[..., simplices[:, order[:, 0]], :]
+    return (d * d).sum(-1)

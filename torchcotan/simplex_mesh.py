@@ -1,0 +1,369 @@
+"""``SimplexMesh``: the connectivity of an n-simplicial mesh, computed once, values recomputed fast."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+from torch.autograd.function import FunctionCtx, once_differentiable
+
+from . import _backend
+from ._checks import (
+    check_field,
+    check_mass_kind,
+    check_simplices,
+    check_sq_lengths,
+    check_verts,
+)
+from .functional import _local
+from .functional import _topology_numba as topo
+from .functional.edges import simplex_edge_order, squared_edge_lengths_unchecked
+
+
+class SimplexMesh:
+    """Connectivity of a mesh of n-simplices, computed once for many evaluations.
+
+    Building a ``SimplexMesh`` finds the unique edges, the map from each simplex's local edges to
+    them, and the layout of the coalesced sparse matrices; its methods then only compute values
+    from vertex positions (or squared edge lengths). This is the fast path for training loops and
+    optimisation with fixed connectivity; the functional API (``torchcotan.cotan_laplacian`` ...)
+    builds one internally.
+
+    Conventions (MATH.md): the stiffness matrix L is positive semidefinite, ``L_ij = -w_ij`` on each
+    edge and ``L_ii = sum_j w_ij``, with ``w_ij = 1/(n(n-1)) sum_{s ∋ ij} vol(s_ij) cot(theta_ij)``
+    (n >= 2; ``1/2 (cot alpha + cot beta)`` for triangles) and ``w_ij = 1 / l_ij`` for n = 1.
+    libigl's ``cotmatrix`` is ``-L``. Simplices whose relative volume is at rounding level
+    (degenerate: zero volume, repeated vertex) contribute zero weight, zero mass, zero gradient.
+
+    Args:
+        simplices: (S, n + 1) integer vertex indices, n >= 1 (int64; int32 accepted).
+        num_verts: V; defaults to ``simplices.max() + 1``. Give it when vertices past the last
+            referenced one exist (they get zero rows).
+
+    Attributes:
+        simplices: (S, n + 1) int64. edges: (E, 2) int64, unique, ``edges[:, 0] < edges[:, 1]``,
+        sorted lexicographically. pair_edges: (S, n(n+1)/2) int64, the edge of each local pair
+        in ``simplex_edge_order(n)`` (E for a pair of repeated vertices). n, num_verts,
+        num_simplices, num_edges: ints.
+    """
+
+    def __init__(self, simplices: Tensor, num_verts: int | None = None) -> None:
+        simp = check_simplices(simplices, num_verts)
+        cpu = simp.cpu()
+        S, k = cpu.shape
+        self.n: int = k - 1
+        self.num_verts: int = num_verts if num_verts is not None else (int(cpu.max()) + 1 if S else 0)
+        self.num_simplices: int = S
+        pa, pb = (np.ascontiguousarray(c) for c in simplex_edge_order(self.n).numpy().T)
+        edges, pair_edge, edge_ptr = topo.build_edges(
+            cpu.numpy(), pa, pb, self.num_verts, numba.get_num_threads()
+        )
+        lower_ptr, lower_edge, row_ptr, indices = topo.build_rows(edges, edge_ptr, self.num_verts)
+        dev = simp.device
+        self.simplices: Tensor = simp
+        self.edges: Tensor = torch.from_numpy(edges).to(dev)
+        self.pair_edges: Tensor = torch.from_numpy(pair_edge).to(dev)
+        self.num_edges: int = int(edges.shape[0])
+        self._edge_ptr = torch.from_numpy(edge_ptr)
+        self._lower_ptr = torch.from_numpy(lower_ptr)
+        self._lower_edge = torch.from_numpy(lower_edge)
+        self._row_ptr = torch.from_numpy(row_ptr)
+        self._indices = torch.from_numpy(indices).to(dev)
+        self._positions = _matrix_positions(edges, edge_ptr, lower_ptr, lower_edge, row_ptr, dev)
+
+    @property
+    def device(self) -> torch.device:
+        return self.simplices.device
+
+    @property
+    def nnz(self) -> int:
+        """Stored entries of L and of the full mass matrix: 2E + V."""
+        return 2 * self.num_edges + self.num_verts
+
+    def __repr__(self) -> str:
+        return (
+            f"SimplexMesh(n={self.n}, num_verts={self.num_verts}, "
+            f"num_simplices={self.num_simplices}, num_edges={self.num_edges})"
+        )
+
+    # ----------------------------------------------------------------------------- values
+    def _verts(self, verts: Tensor) -> tuple[Tensor, bool]:
+        v, batched = check_verts(verts, self.num_verts, self.n)
+        if v.device != self.device:
+            raise ValueError(f"verts are on {v.device} but the mesh is on {self.device}")
+        return v.contiguous(), batched
+
+    def simplex_volumes(self, verts: Tensor) -> Tensor:
+        """n-volume of each simplex, (S,) or (B, S); differentiable, backward the note's eq. (1)."""
+        v, batched = self._verts(verts)
+        vol = _local.SimplexVolumes.apply(v, self.simplices, _local.degeneracy_tol(v.dtype))
+        return vol if batched else vol[0]
+
+    def squared_edge_lengths(self, verts: Tensor) -> Tensor:
+        """Squared length of each local edge, (S, P) or (B, S, P), in ``simplex_edge_order(n)``."""
+        v, batched = self._verts(verts)
+        sq = squared_edge_lengths_unchecked(v, self.simplices)
+        return sq if batched else sq[0]
+
+    def cotan_weights(self, verts: Tensor) -> Tensor:
+        """Cotan weight of each edge in ``self.edges``, (E,) or (B, E); differentiable."""
+        v, batched = self._verts(verts)
+        w = _local.EdgeWeights.apply(
+            v, self.simplices, self.pair_edges, self.num_edges, _local.degeneracy_tol(v.dtype)
+        )
+        return w if batched else w[0]
+
+    def cotan_weights_intrinsic(self, sq_lengths: Tensor) -> Tensor:
+        """Cotan edge weights (E,) or (B, E) from squared edge lengths (S, P) or (B, S, P) alone."""
+        sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
+        sq = sq.contiguous()
+        local = _local.IntrinsicPairWeights.apply(sq, self.n, _local.degeneracy_tol(sq.dtype))
+        B = local.shape[0]
+        w = local.new_zeros((B, self.num_edges + 1))
+        w = w.index_add(1, self.pair_edges.reshape(-1), local.reshape(B, -1))[:, : self.num_edges]
+        return w if batched else w[0]
+
+    def simplex_volumes_intrinsic(self, sq_lengths: Tensor) -> Tensor:
+        """n-volumes (S,) or (B, S) from squared edge lengths; differentiable."""
+        sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
+        vol = _local.IntrinsicVolumes.apply(sq.contiguous(), self.n, _local.degeneracy_tol(sq.dtype))
+        return vol if batched else vol[0]
+
+    def cotan_laplacian(self, verts: Tensor) -> Tensor:
+        """Cotan stiffness matrix L (positive semidefinite), sparse COO (V, V) or (B, V, V)."""
+        w = self.cotan_weights(verts)
+        return self.laplacian_from_weights(w)
+
+    def cotan_laplacian_intrinsic(self, sq_lengths: Tensor) -> Tensor:
+        """L from squared edge lengths alone, sparse COO (V, V) or (B, V, V)."""
+        return self.laplacian_from_weights(self.cotan_weights_intrinsic(sq_lengths))
+
+    def laplacian_from_weights(self, weights: Tensor) -> Tensor:
+        """The weighted graph Laplacian of ``self.edges``: -w off the diagonal, row sums on it.
+
+        Args:
+            weights: (E,) or (B, E) edge weights.
+
+        Returns:
+            Coalesced sparse COO (V, V) or (B, V, V), differentiable with respect to weights.
+        """
+        batched = weights.ndim == 2
+        w = weights if batched else weights.unsqueeze(0)
+        if w.shape[-1] != self.num_edges:
+            raise ValueError(
+                f"weights must have shape ({self.num_edges},) or (B, {self.num_edges}), "
+                f"got {tuple(weights.shape)}"
+            )
+        values = _assemble(self, w, None, sign=-1.0)
+        return self._sparse(values, batched)
+
+    def mass_matrix(self, verts: Tensor, kind: str = "lumped") -> Tensor:
+        """Mass matrix M, sparse COO (V, V) or (B, V, V); differentiable with respect to verts.
+
+        ``kind="lumped"``: diagonal, ``M_ii = 1/(n+1) sum_{s ∋ i} vol(s)``.
+        ``kind="full"``: the consistent P1 mass, ``M_ab = vol(s) (1 + delta_ab) / ((n+1)(n+2))``
+        summed over simplices, with the sparsity pattern of L.
+        """
+        kind = check_mass_kind(kind)
+        vol = self.simplex_volumes(verts)
+        batched = vol.ndim == 2
+        vol = vol if batched else vol.unsqueeze(0)
+        B, k = vol.shape[0], self.n + 1
+        flat = self.simplices.reshape(-1)
+        per_vertex = vol.repeat_interleave(k, dim=1)
+        if kind == "lumped":
+            diag = vol.new_zeros((B, self.num_verts)).index_add(1, flat, per_vertex / k)
+            idx = torch.arange(self.num_verts, device=self.device)
+            return self._sparse_diagonal(diag, idx, batched)
+        scale = 1.0 / (k * (k + 1))
+        diag = vol.new_zeros((B, self.num_verts)).index_add(1, flat, per_vertex * (2 * scale))
+        P = self.pair_edges.shape[1]
+        off = vol.new_zeros((B, self.num_edges + 1)).index_add(
+            1, self.pair_edges.reshape(-1), (vol * scale).repeat_interleave(P, dim=1)
+        )[:, : self.num_edges]
+        return self._sparse(_assemble(self, off.contiguous(), diag, sign=1.0), batched)
+
+    def apply_laplacian(self, verts: Tensor, X: Tensor) -> Tensor:
+        """L @ X for X (V, C) or (B, V, C), without forming L's gradient as a dense V x V matrix.
+
+        Differentiable with respect to verts and X; memory O(E C) forward and backward.
+        """
+        w = self.cotan_weights(verts)
+        wb = w if w.ndim == 2 else w.unsqueeze(0)
+        Xb, x_batched = check_field(X, self.num_verts, wb.shape[0])
+        if Xb.device != wb.device:
+            raise ValueError(f"X is on {Xb.device} but verts are on {wb.device}")
+        Y = _ApplyLaplacian.apply(wb, Xb.to(wb.dtype), self)
+        return Y if (w.ndim == 2 or x_batched) else Y[0]
+
+    def dirichlet_energy(self, verts: Tensor, X: Tensor) -> Tensor:
+        """1/2 tr(X^T L X) = 1/2 sum_edges w_ij |x_i - x_j|^2; a scalar, or (B,) for batches."""
+        w = self.cotan_weights(verts)
+        wb = w if w.ndim == 2 else w.unsqueeze(0)
+        Xb, x_batched = check_field(X, self.num_verts, wb.shape[0])
+        d = Xb.index_select(1, self.edges[:, 0]) - Xb.index_select(1, self.edges[:, 1])
+        energy = 0.5 * (wb * (d * d).sum(-1)).sum(-1)
+        return energy if (w.ndim == 2 or x_batched) else energy[0]
+
+    # ----------------------------------------------------------------------------- topology
+    @functools.cached_property
+    def boundary_faces(self) -> Tensor:
+        """(F, n) sorted vertex indices of the (n-1)-faces that belong to exactly one simplex."""
+        k = self.n + 1
+        faces = torch.cat(
+            [self.simplices[:, [j for j in range(k) if j != i]] for i in range(k)], dim=0
+        )
+        faces = faces.sort(dim=1).values
+        uniq, counts = torch.unique(faces, dim=0, return_counts=True)
+        return uniq[counts == 1]
+
+    @functools.cached_property
+    def boundary_vertices(self) -> Tensor:
+        """(V,) bool mask of the vertices on the boundary."""
+        mask = torch.zeros(self.num_verts, dtype=torch.bool, device=self.device)
+        mask[self.boundary_faces.reshape(-1)] = True
+        return mask
+
+    # ----------------------------------------------------------------------------- sparse
+    def _batched_indices(self, B: int) -> Tensor:
+        if B == 1:
+            return torch.cat([self._indices.new_zeros((1, self.nnz)), self._indices])
+        b = torch.arange(B, device=self.device).repeat_interleave(self.nnz)
+        return torch.cat([b[None], self._indices.repeat(1, B)])
+
+    def _sparse(self, values: Tensor, batched: bool) -> Tensor:
+        V = self.num_verts
+        if not batched:
+            return torch.sparse_coo_tensor(
+                self._indices, values[0], (V, V), is_coalesced=True, check_invariants=False
+            )
+        B = values.shape[0]
+        return torch.sparse_coo_tensor(
+            self._batched_indices(B), values.reshape(-1), (B, V, V), is_coalesced=True,
+            check_invariants=False,
+        )
+
+    def _sparse_diagonal(self, diag: Tensor, idx: Tensor, batched: bool) -> Tensor:
+        V = self.num_verts
+        if not batched:
+            return torch.sparse_coo_tensor(
+                torch.stack([idx, idx]), diag[0], (V, V), is_coalesced=True, check_invariants=False
+            )
+        B = diag.shape[0]
+        b = torch.arange(B, device=self.device).repeat_interleave(V)
+        ind = torch.stack([b, idx.repeat(B), idx.repeat(B)])
+        return torch.sparse_coo_tensor(
+            ind, diag.reshape(-1), (B, V, V), is_coalesced=True, check_invariants=False
+        )
+
+
+def _matrix_positions(
+    edges: np.ndarray,
+    edge_ptr: np.ndarray,
+    lower_ptr: np.ndarray,
+    lower_edge: np.ndarray,
+    row_ptr: np.ndarray,
+    device: torch.device,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Where each edge's upper and lower entry and each diagonal entry sit among the nnz values."""
+    V = row_ptr.shape[0] - 1
+    lower_count = np.diff(lower_ptr)
+    diag_pos = row_ptr[:-1] + lower_count
+    E = edges.shape[0]
+    upper_pos = diag_pos[edges[:, 0]] + 1 + (np.arange(E) - edge_ptr[edges[:, 0]])
+    lower_pos = np.empty(E, dtype=np.int64)
+    rows = np.repeat(np.arange(V), lower_count)
+    lower_pos[lower_edge] = row_ptr[rows] + (np.arange(E) - lower_ptr[rows])
+    return tuple(torch.from_numpy(a).to(device) for a in (upper_pos, lower_pos, diag_pos))  # type: ignore[return-value]
+
+
+class _AssembleRows(torch.autograd.Function):
+    """Values (B, nnz) of a symmetric matrix from off-diagonal edge values and its diagonal."""
+
+    @staticmethod
+    def forward(
+        ctx: FunctionCtx, off: Tensor, diag: Tensor | None, sign: float, mesh: SimplexMesh
+    ) -> Tensor:
+        ctx.sign, ctx.mesh, ctx.row_sum = sign, mesh, diag is None  # type: ignore[attr-defined]
+        B = off.shape[0]
+        out = np.empty((B, mesh.nnz), dtype=torch.empty(0, dtype=off.dtype).numpy().dtype)
+        d = diag if diag is not None else off.new_zeros((1, 1))
+        topo.assemble_rows(
+            off.detach().contiguous().numpy(), d.detach().contiguous().numpy(), sign,
+            diag is None, mesh._edge_ptr.numpy(), mesh._lower_ptr.numpy(),
+            mesh._lower_edge.numpy(), mesh._row_ptr.numpy(), out,
+        )
+        return torch.from_numpy(out)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, gv: Tensor) -> tuple[Tensor | None, Tensor | None, None, None]:
+        upper, lower, diag_pos = ctx.mesh._positions
+        goff = ctx.sign * (gv[:, upper] + gv[:, lower])
+        gdiag = gv[:, diag_pos]
+        if ctx.row_sum:
+            edges = ctx.mesh.edges
+            goff = goff + gdiag[:, edges[:, 0]] + gdiag[:, edges[:, 1]]
+            return goff, None, None, None
+        return goff, gdiag, None, None
+
+
+def _assemble(mesh: SimplexMesh, off: Tensor, diag: Tensor | None, sign: float) -> Tensor:
+    """Coalesced values (B, nnz): sign * off on the edges, diag (or the row sums of off) on it."""
+    if _backend.uses_numba(off):
+        return _AssembleRows.apply(off.contiguous(), diag, sign, mesh)
+    upper, lower, diag_pos = mesh._positions
+    if diag is None:
+        edges = mesh.edges
+        diag = off.new_zeros((off.shape[0], mesh.num_verts))
+        diag = diag.index_add(1, edges[:, 0], off).index_add(1, edges[:, 1], off)
+    vals = off.new_zeros((off.shape[0], mesh.nnz))
+    vals = vals.index_copy(1, upper, sign * off).index_copy(1, lower, sign * off)
+    return vals.index_copy(1, diag_pos, diag)
+
+
+class _ApplyLaplacian(torch.autograd.Function):
+    """Y = L(w) X with a sparse CSR product; the weight gradient stays on the edges."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, w: Tensor, X: Tensor, mesh: SimplexMesh) -> Tensor:
+        ctx.save_for_backward(w, X)
+        ctx.mesh = mesh  # type: ignore[attr-defined]
+        with torch.no_grad():
+            return _csr_matmul(mesh, w, X)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        w, X = ctx.saved_tensors
+        mesh = ctx.mesh
+        gw = gX = None
+        if ctx.needs_input_grad[1]:
+            gX = _csr_matmul(mesh, w, gY)  # L is symmetric
+            if X.shape[0] == 1 and gX.shape[0] > 1:
+                gX = gX.sum(0, keepdim=True)
+        if ctx.needs_input_grad[0]:
+            lo, hi = mesh.edges[:, 0], mesh.edges[:, 1]
+            dY = gY.index_select(1, lo) - gY.index_select(1, hi)
+            dX = X.index_select(1, lo) - X.index_select(1, hi)
+            gw = (dY * dX).sum(-1)
+            if gw.shape[0] != w.shape[0]:
+                gw = gw.sum(0, keepdim=True)
+        return gw, gX, None
+
+
+def _csr_matmul(mesh: SimplexMesh, w: Tensor, X: Tensor) -> Tensor:
+    values = _assemble(mesh, w.detach(), None, sign=-1.0)
+    V = mesh.num_verts
+    crow = mesh._row_ptr.to(w.device)
+    col = mesh._indices[1]
+    B = max(values.shape[0], X.shape[0])
+    out = []
+    for b in range(B):
+        L = torch.sparse_csr_tensor(crow, col, values[min(b, values.shape[0] - 1)], (V, V))
+        out.append(L @ X[min(b, X.shape[0] - 1)])
+    return torch.stack(out)
