@@ -28,7 +28,7 @@ _INVALID = np.int8(2)
 _DEGENERATE = np.int8(1)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _factorial(n: int) -> float:
     f = 1.0
     for i in range(2, n + 1):
@@ -36,7 +36,7 @@ def _factorial(n: int) -> float:
     return f
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _load_edges(verts, simp, s, E) -> None:  # type: ignore[no-untyped-def]
     n, m = E.shape
     i0 = simp[s, 0]
@@ -46,7 +46,7 @@ def _load_edges(verts, simp, s, E) -> None:  # type: ignore[no-untyped-def]
             E[a, c] = np.float64(verts[ia, c]) - np.float64(verts[i0, c])
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _qr(E, Q, R, tol) -> tuple[float, bool]:  # type: ignore[no-untyped-def]
     """Fill Q (rows q_j) and upper-triangular R with E^T = Q^T R; return (sqrt det G, valid)."""
     n, m = E.shape
@@ -80,7 +80,7 @@ def _qr(E, Q, R, tol) -> tuple[float, bool]:  # type: ignore[no-untyped-def]
     return sqrtdet, sqrtdet > tol * scale
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]:  # type: ignore[no-untyped-def]
     """Cholesky G = R^T R of the Gram matrix built from squared edge lengths of one simplex.
 
@@ -117,7 +117,7 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
     return sqrtdet, status
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _inverse_rows(R, T) -> None:  # type: ignore[no-untyped-def]
     """T[1:] = rows of U = R^{-1}; T[0] = -sum of them (the gradient of vertex 0)."""
     n = R.shape[0]
@@ -137,7 +137,7 @@ def _inverse_rows(R, T) -> None:  # type: ignore[no-untyped-def]
         T[0, c] = -acc
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _pair_weights(T, vol, pa, pb, w) -> None:  # type: ignore[no-untyped-def]
     n = T.shape[1]
     for p in range(pa.shape[0]):
@@ -149,7 +149,7 @@ def _pair_weights(T, vol, pa, pb, w) -> None:  # type: ignore[no-untyped-def]
         w[p] = -vol * acc
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _gram_bar(T, vol, wbar, pa, pb, Kfb, A, Kbar, M, Gbar) -> None:  # type: ignore[no-untyped-def]
     """Gbar = V (<Kbar, A>/2 A - A Kbar A) for the upstream gradient wbar of the pair weights."""
     n = T.shape[1]
@@ -186,12 +186,12 @@ def _gram_bar(T, vol, wbar, pa, pb, Kfb, A, Kbar, M, Gbar) -> None:  # type: ign
             Gbar[i, j] = vol * (0.5 * cbar * A[i, j] - acc)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", error_model="numpy")
 def _part_range(part, nparts, S):  # type: ignore[no-untyped-def]
     return (S * part) // nparts, (S * (part + 1)) // nparts
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def edge_weights_forward(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
     """Accumulate pair weights into edges: partial (nparts, B, E), zeroed, one slab per part.
 
@@ -226,7 +226,7 @@ def edge_weights_forward(verts, simp, pair_edge, pa, pb, tol, partial):  # type:
                 out[pair_edge[s, p]] += w[p]
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def volumes_forward(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
     """Volumes (B, S) from verts (B, V, m) and simplices (S, n+1)."""
     B = verts.shape[0]
@@ -248,7 +248,7 @@ def volumes_forward(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
             vol_out[bi, s] = sqrtdet / nfact if valid else 0.0
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def edge_weights_backward(verts, simp, pair_edge, pa, pb, tol, wbar, partial):  # type: ignore[no-untyped-def]
     """Vertex gradients for upstream edge-weight gradients wbar (B, E): partial (nparts, B, V, m)."""
     nparts, B, _, m = partial.shape
@@ -293,7 +293,7 @@ def edge_weights_backward(verts, simp, pair_edge, pa, pb, tol, wbar, partial):  
                 out[i0, c] -= total
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def volumes_backward(verts, simp, pa, pb, tol, volbar, partial):  # type: ignore[no-untyped-def]
     """The note's eq. (1), grad_{p_a} V = sum_b w_ab (p_a - p_b), times volbar (B, S).
 
@@ -335,7 +335,7 @@ def volumes_backward(verts, simp, pa, pb, tol, volbar, partial):  # type: ignore
                     out[ib, c] -= g * w[p] * d
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def intrinsic_forward(sq, pa, pb, pair_index, tol, w_out, vol_out, status_out):  # type: ignore[no-untyped-def]
     """Pair weights and volumes (B, S, P), (B, S) from squared edge lengths (B, S, P)."""
     B, S, P = sq.shape
@@ -368,7 +368,7 @@ def intrinsic_forward(sq, pa, pb, pair_index, tol, w_out, vol_out, status_out): 
                 w_out[bi, s, p] = w[p]
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, error_model="numpy")
 def intrinsic_backward(sq, pa, pb, pair_index, tol, wbar, sqbar_out):  # type: ignore[no-untyped-def]
     """Gradient (B, S, P) with respect to the squared edge lengths for upstream wbar."""
     B, S, P = sq.shape
@@ -407,3 +407,139 @@ def intrinsic_backward(sq, pa, pb, pair_index, tol, wbar, sqbar_out):  # type: i
                 sqbar_out[bi, s, pair_index[0, i + 1]] = acc
                 for j in range(i + 1, n):
                     sqbar_out[bi, s, pair_index[i + 1, j + 1]] = -0.5 * (Gbar[i, j] + Gbar[j, i])
+
+
+# --------------------------------------------------------------------------------------------
+# The same computation unrolled for triangles and tetrahedra in R^3, the common cases: scalar
+# locals stay in registers, which makes these about 3x faster than the generic loops above.
+# Tested against the generic kernels.
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tri3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
+    """(valid, vol, w01, w02, w12) for triangle s: MGS of (e1, e2), as in ``_qr``."""
+    i0, i1, i2 = simp[s, 0], simp[s, 1], simp[s, 2]
+    x0, y0, z0 = np.float64(vb[i0, 0]), np.float64(vb[i0, 1]), np.float64(vb[i0, 2])
+    ax, ay, az = vb[i1, 0] - x0, vb[i1, 1] - y0, vb[i1, 2] - z0
+    bx, by, bz = vb[i2, 0] - x0, vb[i2, 1] - y0, vb[i2, 2] - z0
+    r00 = math.sqrt(ax * ax + ay * ay + az * az)
+    nb_ = math.sqrt(bx * bx + by * by + bz * bz)
+    i00 = 1.0 / r00 if r00 > 0.0 else 0.0
+    qx, qy, qz = ax * i00, ay * i00, az * i00
+    r01 = qx * bx + qy * by + qz * bz
+    vx, vy, vz = bx - r01 * qx, by - r01 * qy, bz - r01 * qz
+    r11 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    sqrtdet = r00 * r11
+    if not sqrtdet > tol * r00 * nb_:
+        return False, 0.0, 0.0, 0.0, 0.0
+    vol = 0.5 * sqrtdet
+    u11 = 1.0 / r11
+    u01 = -r01 * u11 * i00
+    # rows t1 = (i00, u01), t2 = (0, u11), t0 = -(t1 + t2)
+    t0a, t0b = -i00, -(u01 + u11)
+    w01 = -vol * (t0a * i00 + t0b * u01)
+    w02 = -vol * (t0b * u11)
+    w12 = -vol * (u01 * u11)
+    return True, vol, w01, w02, w12
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tet3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
+    """(valid, vol, w01, w02, w03, w12, w13, w23) for tetrahedron s, as in ``_qr``."""
+    i0, i1, i2, i3 = simp[s, 0], simp[s, 1], simp[s, 2], simp[s, 3]
+    x0, y0, z0 = np.float64(vb[i0, 0]), np.float64(vb[i0, 1]), np.float64(vb[i0, 2])
+    ax, ay, az = vb[i1, 0] - x0, vb[i1, 1] - y0, vb[i1, 2] - z0
+    bx, by, bz = vb[i2, 0] - x0, vb[i2, 1] - y0, vb[i2, 2] - z0
+    cx, cy, cz = vb[i3, 0] - x0, vb[i3, 1] - y0, vb[i3, 2] - z0
+    r00 = math.sqrt(ax * ax + ay * ay + az * az)
+    scale = r00 * math.sqrt(bx * bx + by * by + bz * bz) * math.sqrt(cx * cx + cy * cy + cz * cz)
+    i00 = 1.0 / r00 if r00 > 0.0 else 0.0
+    q1x, q1y, q1z = ax * i00, ay * i00, az * i00
+    r01 = q1x * bx + q1y * by + q1z * bz
+    vx, vy, vz = bx - r01 * q1x, by - r01 * q1y, bz - r01 * q1z
+    r11 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    i11 = 1.0 / r11 if r11 > 0.0 else 0.0
+    q2x, q2y, q2z = vx * i11, vy * i11, vz * i11
+    r02 = q1x * cx + q1y * cy + q1z * cz
+    ux, uy, uz = cx - r02 * q1x, cy - r02 * q1y, cz - r02 * q1z
+    r12 = q2x * ux + q2y * uy + q2z * uz
+    ux, uy, uz = ux - r12 * q2x, uy - r12 * q2y, uz - r12 * q2z
+    r22 = math.sqrt(ux * ux + uy * uy + uz * uz)
+    sqrtdet = r00 * r11 * r22
+    if not sqrtdet > tol * scale:
+        return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    vol = sqrtdet / 6.0
+    u22 = 1.0 / r22
+    u12 = -r12 * u22 * i11
+    u01 = -r01 * i11 * i00
+    u02 = -(r01 * u12 + r02 * u22) * i00
+    # rows t1 = (i00, u01, u02), t2 = (0, i11, u12), t3 = (0, 0, u22), t0 = -(t1 + t2 + t3)
+    t0a, t0b, t0c = -i00, -(u01 + i11), -(u02 + u12 + u22)
+    w01 = -vol * (t0a * i00 + t0b * u01 + t0c * u02)
+    w02 = -vol * (t0b * i11 + t0c * u12)
+    w03 = -vol * (t0c * u22)
+    w12 = -vol * (u01 * i11 + u02 * u12)
+    w13 = -vol * (u02 * u22)
+    w23 = -vol * (u12 * u22)
+    return True, vol, w01, w02, w03, w12, w13, w23
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def edge_weights_forward_tri3(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
+    """``edge_weights_forward`` for triangles in R^3."""
+    nparts, B, _ = partial.shape
+    S = simp.shape[0]
+    for job in nb.prange(nparts * B):
+        part = job // B
+        bi = job % B
+        s0, s1 = _part_range(part, nparts, S)
+        vb = verts[bi]
+        out = partial[part, bi]
+        for s in range(s0, s1):
+            valid, _, w01, w02, w12 = _tri3(vb, simp, s, tol)
+            if valid:
+                out[pair_edge[s, 0]] += w01
+                out[pair_edge[s, 1]] += w02
+                out[pair_edge[s, 2]] += w12
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def edge_weights_forward_tet3(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
+    """``edge_weights_forward`` for tetrahedra in R^3."""
+    nparts, B, _ = partial.shape
+    S = simp.shape[0]
+    for job in nb.prange(nparts * B):
+        part = job // B
+        bi = job % B
+        s0, s1 = _part_range(part, nparts, S)
+        vb = verts[bi]
+        out = partial[part, bi]
+        for s in range(s0, s1):
+            valid, _, w01, w02, w03, w12, w13, w23 = _tet3(vb, simp, s, tol)
+            if valid:
+                out[pair_edge[s, 0]] += w01
+                out[pair_edge[s, 1]] += w02
+                out[pair_edge[s, 2]] += w03
+                out[pair_edge[s, 3]] += w12
+                out[pair_edge[s, 4]] += w13
+                out[pair_edge[s, 5]] += w23
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def volumes_forward_tri3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
+    B = verts.shape[0]
+    S = simp.shape[0]
+    for bi in range(B):
+        vb = verts[bi]
+        for s in nb.prange(S):
+            vol_out[bi, s] = _tri3(vb, simp, s, tol)[1]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def volumes_forward_tet3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
+    B = verts.shape[0]
+    S = simp.shape[0]
+    for bi in range(B):
+        vb = verts[bi]
+        for s in nb.prange(S):
+            vol_out[bi, s] = _tet3(vb, simp, s, tol)[1]

@@ -34,6 +34,14 @@ def _np_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(order[:, 0]), np.ascontiguousarray(order[:, 1])
 
 
+# (n, m) -> unrolled kernel; other shapes take the generic loops.
+_SPECIALISED_EDGE_WEIGHTS = {
+    (2, 3): nbk.edge_weights_forward_tri3,
+    (3, 3): nbk.edge_weights_forward_tet3,
+}
+_SPECIALISED_VOLUMES = {(2, 3): nbk.volumes_forward_tri3, (3, 3): nbk.volumes_forward_tet3}
+
+
 def _num_parts(S: int) -> int:
     """Slabs for the deterministic parallel scatter: one per thread, none idle on small meshes."""
     return max(1, min(numba.get_num_threads(), S // 4096))
@@ -59,7 +67,8 @@ def edge_weights(
     v, s = _np(verts), _np(simplices)
     pa, pb = _np_pairs(s.shape[1] - 1)
     partial = np.zeros((_num_parts(s.shape[0]), B, num_edges + 1), dtype=v.dtype)
-    nbk.edge_weights_forward(v, s, _np(pair_edge), pa, pb, tol, partial)
+    kernel = _SPECIALISED_EDGE_WEIGHTS.get((s.shape[1] - 1, v.shape[2]), nbk.edge_weights_forward)
+    kernel(v, s, _np(pair_edge), pa, pb, tol, partial)
     total = partial[0] if partial.shape[0] == 1 else partial.sum(0)
     return torch.from_numpy(total[:, :num_edges])
 
@@ -86,7 +95,8 @@ def volumes_forward(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
         return tk.volumes_forward(verts, simplices, tol)
     v, s = _np(verts), _np(simplices)
     vol = np.empty((v.shape[0], s.shape[0]), dtype=v.dtype)
-    nbk.volumes_forward(v, s, tol, vol)
+    kernel = _SPECIALISED_VOLUMES.get((s.shape[1] - 1, v.shape[2]), nbk.volumes_forward)
+    kernel(v, s, tol, vol)
     return torch.from_numpy(vol)
 
 
