@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import Any
 
 import numba
@@ -357,13 +358,27 @@ class _ApplyLaplacian(torch.autograd.Function):
 
 
 def _csr_matmul(mesh: SimplexMesh, w: Tensor, X: Tensor) -> Tensor:
+    """L(w) @ X for w (B, E) and X (B', V, C), B' in (1, B), as (max(B, B'), V, C)."""
     values = _assemble(mesh, w.detach(), None, sign=-1.0)
     V = mesh.num_verts
-    crow = mesh._row_ptr.to(w.device)
-    col = mesh._indices[1]
     B = max(values.shape[0], X.shape[0])
     out = []
     for b in range(B):
-        L = torch.sparse_csr_tensor(crow, col, values[min(b, values.shape[0] - 1)], (V, V))
-        out.append(L @ X[min(b, X.shape[0] - 1)])
+        vals = values[min(b, values.shape[0] - 1)]
+        x = X[min(b, X.shape[0] - 1)].to(vals.dtype)
+        if _backend.uses_numba(vals):
+            y = np.empty(tuple(x.shape), dtype=vals.numpy().dtype)
+            topo.csr_matmul(
+                mesh._row_ptr.numpy(), mesh._indices[1].numpy(), vals.numpy(),
+                x.detach().contiguous().numpy(), y,
+            )
+            out.append(torch.from_numpy(y))
+        else:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+                L = torch.sparse_csr_tensor(
+                    mesh._row_ptr.to(vals.device), mesh._indices[1], vals, (V, V),
+                    check_invariants=False,
+                )
+            out.append(L @ x)
     return torch.stack(out)

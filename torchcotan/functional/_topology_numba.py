@@ -161,3 +161,18 @@ def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_e
             acc += x
             pos += 1
         out[b, dpos] = acc if diag_is_row_sum else diag[b, i]
+
+
+@nb.njit(cache=True, parallel=True, error_model="numpy")
+def csr_matmul(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
+    """out (V, C) = A X for the CSR matrix (row_ptr, col, values); rows in parallel."""
+    V = row_ptr.shape[0] - 1
+    C = X.shape[1]
+    for i in nb.prange(V):
+        for c in range(C):
+            out[i, c] = 0.0
+        for t in range(row_ptr[i], row_ptr[i + 1]):
+            a = values[t]
+            j = col[t]
+            for c in range(C):
+                out[i, c] += a * X[j, c]

@@ -1,0 +1,62 @@
+"""Reading meshes: surfaces through trimesh, volume and n-D meshes through meshio."""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+_SURFACE_SUFFIXES = {".obj", ".off", ".ply", ".stl", ".glb", ".gltf"}
+# meshio cell types that are simplices, by dimension n
+_SIMPLEX_CELLS = {1: ("line",), 2: ("triangle",), 3: ("tetra",)}
+
+
+def sample_mesh_path() -> Path:
+    """The bundled sample surface: Keenan Crane's spot (genus 0, 2930 vertices once merged)."""
+    return Path(str(resources.files("torchcotan") / "data" / "spot.obj"))
+
+
+def load_mesh(
+    path: str | os.PathLike[str], dtype: torch.dtype = torch.float64
+) -> tuple[Tensor, Tensor]:
+    """Read a simplicial mesh as ``(verts (V, m), simplices (S, n + 1) int64)``.
+
+    OBJ/OFF/PLY/STL/GLB go through trimesh (vertex order kept; OBJ seams merged so that a closed
+    surface stays closed); other formats (Medit ``.mesh``, Gmsh ``.msh``, ``.vtk``/``.vtu``, ...)
+    go through meshio, taking the highest-dimensional simplices present.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"mesh file not found: {str(p)!r}")
+    if p.suffix.lower() in _SURFACE_SUFFIXES:
+        import trimesh
+
+        mesh = trimesh.load(p, process=False, force="mesh")
+        if p.suffix.lower() == ".obj":
+            mesh.merge_vertices(merge_tex=True, merge_norm=True)
+        verts = np.asarray(mesh.vertices, dtype=np.float64)
+        simplices = np.asarray(mesh.faces, dtype=np.int64)
+    else:
+        import meshio
+
+        try:
+            m = meshio.read(p)
+        except meshio.ReadError as err:
+            raise ValueError(f"cannot read {str(p)!r} as a mesh: {err}") from err
+        simplices = None
+        for n in (3, 2, 1):
+            blocks = [c.data for c in m.cells if c.type in _SIMPLEX_CELLS[n]]
+            if blocks:
+                simplices = np.concatenate(blocks).astype(np.int64)
+                break
+        if simplices is None:
+            kinds = sorted({c.type for c in m.cells})
+            raise ValueError(f"{str(p)!r} holds no simplex cells (found {kinds})")
+        verts = np.asarray(m.points, dtype=np.float64)
+    if simplices.shape[0] == 0:
+        raise ValueError(f"{str(p)!r} holds an empty mesh (no simplices)")
+    return torch.from_numpy(verts).to(dtype), torch.from_numpy(np.ascontiguousarray(simplices))
