@@ -97,7 +97,9 @@ def _inward_normal(points: np.ndarray, a: int) -> np.ndarray:
     return x / np.linalg.norm(x)
 
 
-def naive_dihedral_weights(verts: torch.Tensor, simplices: torch.Tensor) -> dict[tuple[int, int], float]:
+def naive_dihedral_weights(
+    verts: torch.Tensor, simplices: torch.Tensor
+) -> dict[tuple[int, int], float]:
     """The note's formula, simplex by simplex: w_ij = 1/(n(n-1)) sum vol(s_ij) cot(theta_ij)."""
     P = verts.detach().double().numpy()
     weights: dict[tuple[int, int], float] = {}
@@ -117,7 +119,9 @@ def naive_dihedral_weights(verts: torch.Tensor, simplices: torch.Tensor) -> dict
     return weights
 
 
-def naive_laplacian(verts: torch.Tensor, simplices: torch.Tensor, num_verts: int | None = None) -> np.ndarray:
+def naive_laplacian(
+    verts: torch.Tensor, simplices: torch.Tensor, num_verts: int | None = None
+) -> np.ndarray:
     V = verts.shape[0] if num_verts is None else num_verts
     L = np.zeros((V, V))
     for (i, j), w in naive_dihedral_weights(verts, simplices).items():
@@ -136,7 +140,9 @@ def autograd_volumes(verts: torch.Tensor, simplices: torch.Tensor) -> torch.Tens
     return torch.linalg.det(G).sqrt() / math.factorial(simplices.shape[1] - 1)
 
 
-def autograd_edge_weights(verts: torch.Tensor, simplices: torch.Tensor, mesh: tc.SimplexMesh) -> torch.Tensor:
+def autograd_edge_weights(
+    verts: torch.Tensor, simplices: torch.Tensor, mesh: tc.SimplexMesh
+) -> torch.Tensor:
     """Plain torch reference: the FEM form K = V G^{-1}, autograd through inverse and determinant."""
     n = simplices.shape[1] - 1
     p = verts[..., simplices, :]
@@ -148,8 +154,8 @@ def autograd_edge_weights(verts: torch.Tensor, simplices: torch.Tensor, mesh: tc
     Kfull = D.T @ K @ D
     order = tc.simplex_edge_order(n)
     local = -Kfull[..., order[:, 0], order[:, 1]]
-    out = local.new_zeros(local.shape[:-2] + (mesh.num_edges + 1,))
-    return out.index_add(-1, mesh.pair_edges.reshape(-1), local.reshape(local.shape[:-2] + (-1,)))[
+    out = local.new_zeros((*local.shape[:-2], mesh.num_edges + 1))
+    return out.index_add(-1, mesh.pair_edges.reshape(-1), local.reshape((*local.shape[:-2], -1)))[
         ..., : mesh.num_edges
     ]
 

@@ -101,7 +101,9 @@ def test_batched_equals_looped(n: int, backend: str) -> None:
     assert Lb.shape == (3, verts.shape[0], verts.shape[0])
     for b in range(3):
         np.testing.assert_allclose(dense(Lb)[b], dense(mesh.cotan_laplacian(batch[b])), atol=1e-13)
-        np.testing.assert_allclose(dense(Mb)[b], dense(mesh.mass_matrix(batch[b], "full")), atol=1e-15)
+        np.testing.assert_allclose(
+            dense(Mb)[b], dense(mesh.mass_matrix(batch[b], "full")), atol=1e-15
+        )
     X = torch.randn(3, verts.shape[0], 2, dtype=torch.float64)
     Y = mesh.apply_laplacian(batch, X)
     e = mesh.dirichlet_energy(batch, X)
@@ -137,7 +139,9 @@ def test_volume_gradient_on_tets_embedded(backend: str) -> None:
     verts, simplices = random_simplices(3, 5, num=10, seed=7)
     v = verts.clone().requires_grad_(True)
     (grad,) = torch.autograd.grad(tc.simplex_volumes(v, simplices).sum(), v)
-    torch.testing.assert_close(grad, tc.apply_laplacian(verts, simplices, verts), atol=1e-12, rtol=0)
+    torch.testing.assert_close(
+        grad, tc.apply_laplacian(verts, simplices, verts), atol=1e-12, rtol=0
+    )
 
 
 def test_mass_matrices_integrate_constants_and_agree() -> None:

@@ -8,7 +8,15 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import torch
-from conftest import SURFACES, TETS, dense, embed, kuhn_mesh, load, naive_laplacian, random_simplices
+from conftest import (
+    SURFACES,
+    dense,
+    embed,
+    kuhn_mesh,
+    load,
+    naive_laplacian,
+    random_simplices,
+)
 
 import torchcotan as tc
 

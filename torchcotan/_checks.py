@@ -19,9 +19,13 @@ def _describe(x: Any) -> str:
 def check_simplices(simplices: Any, num_verts: int | None = None) -> Tensor:
     """Validate simplices (S, n+1) of integer indices; return them as contiguous int64."""
     if not isinstance(simplices, Tensor):
-        raise TypeError(f"simplices must be a torch.Tensor of integer indices, got {_describe(simplices)}")
+        raise TypeError(
+            f"simplices must be a torch.Tensor of integer indices, got {_describe(simplices)}"
+        )
     if simplices.dtype not in _INT_DTYPES:
-        raise TypeError(f"simplices must have an integer dtype (int64 or int32), got {simplices.dtype}")
+        raise TypeError(
+            f"simplices must have an integer dtype (int64 or int32), got {simplices.dtype}"
+        )
     if simplices.ndim != 2 or simplices.shape[1] < 2:
         raise ValueError(
             f"simplices must have shape (S, n+1) with n >= 1, got {tuple(simplices.shape)}"
@@ -50,7 +54,9 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
     if not isinstance(verts, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor, got {_describe(verts)}")
     if not verts.is_floating_point():
-        raise TypeError(f"{name} must have a floating dtype (float32 or float64), got {verts.dtype}")
+        raise TypeError(
+            f"{name} must have a floating dtype (float32 or float64), got {verts.dtype}"
+        )
     if verts.ndim not in (2, 3):
         raise ValueError(f"{name} must have shape (V, m) or (B, V, m), got {tuple(verts.shape)}")
     if verts.shape[-2] != num_verts:
@@ -103,7 +109,9 @@ def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]
         if not bool(torch.isfinite(sq).all()):
             raise ValueError("sq_lengths must be finite, got NaN or Inf")
         if bool((sq < 0).any()):
-            raise ValueError("sq_lengths must be non-negative (squared lengths), got negative values")
+            raise ValueError(
+                "sq_lengths must be non-negative (squared lengths), got negative values"
+            )
     return (sq if sq.ndim == 3 else sq.unsqueeze(0)), sq.ndim == 3
 
 

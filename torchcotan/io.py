@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ def load_mesh(
     if p.suffix.lower() in _SURFACE_SUFFIXES:
         import trimesh
 
-        mesh = trimesh.load(p, process=False, force="mesh")
+        mesh: Any = trimesh.load(p, process=False, force="mesh")
         if p.suffix.lower() == ".obj":
             mesh.merge_vertices(merge_tex=True, merge_norm=True)
         verts = np.asarray(mesh.vertices, dtype=np.float64)
@@ -47,16 +48,17 @@ def load_mesh(
             m = meshio.read(p)
         except meshio.ReadError as err:
             raise ValueError(f"cannot read {str(p)!r} as a mesh: {err}") from err
-        simplices = None
+        found: np.ndarray | None = None
         for n in (3, 2, 1):
             blocks = [c.data for c in m.cells if c.type in _SIMPLEX_CELLS[n]]
             if blocks:
-                simplices = np.concatenate(blocks).astype(np.int64)
+                found = np.concatenate(blocks).astype(np.int64)
                 break
-        if simplices is None:
+        if found is None:
             kinds = sorted({c.type for c in m.cells})
             raise ValueError(f"{str(p)!r} holds no simplex cells (found {kinds})")
         verts = np.asarray(m.points, dtype=np.float64)
+        simplices = found
     if simplices.shape[0] == 0:
         raise ValueError(f"{str(p)!r} holds an empty mesh (no simplices)")
     return torch.from_numpy(verts).to(dtype), torch.from_numpy(np.ascontiguousarray(simplices))

@@ -56,16 +56,21 @@ def pack(meshes: Sequence[tuple[Tensor, Tensor]]) -> PackedMeshes:
     """
     if len(meshes) == 0:
         raise ValueError("pack needs at least one (verts, simplices) pair, got an empty sequence")
-    verts_list, simp_list = [], []
+    verts_list: list[Tensor] = []
+    simp_list: list[Tensor] = []
     offset = 0
     for i, item in enumerate(meshes):
         if not (isinstance(item, (tuple, list)) and len(item) == 2):
-            raise TypeError(f"meshes[{i}] must be a (verts, simplices) pair, got {type(item).__name__}")
+            raise TypeError(
+                f"meshes[{i}] must be a (verts, simplices) pair, got {type(item).__name__}"
+            )
         v, s = item
         if not isinstance(v, Tensor) or not v.is_floating_point() or v.ndim != 2:
             raise ValueError(f"meshes[{i}] verts must be a floating (V, m) tensor")
         s = check_simplices(s, v.shape[0])
-        if verts_list and (v.shape[1] != verts_list[0].shape[1] or s.shape[1] != simp_list[0].shape[1]):
+        if verts_list and (
+            v.shape[1] != verts_list[0].shape[1] or s.shape[1] != simp_list[0].shape[1]
+        ):
             raise ValueError(
                 f"meshes[{i}] has m = {v.shape[1]}, n = {s.shape[1] - 1} but meshes[0] has "
                 f"m = {verts_list[0].shape[1]}, n = {simp_list[0].shape[1] - 1}: all must match"

@@ -57,7 +57,9 @@ class SimplexMesh:
         cpu = simp.cpu()
         S, k = cpu.shape
         self.n: int = k - 1
-        self.num_verts: int = num_verts if num_verts is not None else (int(cpu.max()) + 1 if S else 0)
+        self.num_verts: int = (
+            num_verts if num_verts is not None else (int(cpu.max()) + 1 if S else 0)
+        )
         self.num_simplices: int = S
         pa, pb = (np.ascontiguousarray(c) for c in simplex_edge_order(self.n).numpy().T)
         edges, pair_edge, edge_ptr = topo.build_edges(
@@ -131,7 +133,9 @@ class SimplexMesh:
     def simplex_volumes_intrinsic(self, sq_lengths: Tensor) -> Tensor:
         """n-volumes (S,) or (B, S) from squared edge lengths; differentiable."""
         sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
-        vol = _local.IntrinsicVolumes.apply(sq.contiguous(), self.n, _local.degeneracy_tol(sq.dtype))
+        vol = _local.IntrinsicVolumes.apply(
+            sq.contiguous(), self.n, _local.degeneracy_tol(sq.dtype)
+        )
         return vol if batched else vol[0]
 
     def cotan_laplacian(self, verts: Tensor) -> Tensor:
@@ -244,7 +248,10 @@ class SimplexMesh:
             )
         B = values.shape[0]
         return torch.sparse_coo_tensor(
-            self._batched_indices(B), values.reshape(-1), (B, V, V), is_coalesced=True,
+            self._batched_indices(B),
+            values.reshape(-1),
+            (B, V, V),
+            is_coalesced=True,
             check_invariants=False,
         )
 
@@ -294,9 +301,15 @@ class _AssembleRows(torch.autograd.Function):
         out = np.empty((B, mesh.nnz), dtype=torch.empty(0, dtype=off.dtype).numpy().dtype)
         d = diag if diag is not None else off.new_zeros((1, 1))
         topo.assemble_rows(
-            off.detach().contiguous().numpy(), d.detach().contiguous().numpy(), sign,
-            diag is None, mesh._edge_ptr.numpy(), mesh._lower_ptr.numpy(),
-            mesh._lower_edge.numpy(), mesh._row_ptr.numpy(), out,
+            off.detach().contiguous().numpy(),
+            d.detach().contiguous().numpy(),
+            sign,
+            diag is None,
+            mesh._edge_ptr.numpy(),
+            mesh._lower_ptr.numpy(),
+            mesh._lower_edge.numpy(),
+            mesh._row_ptr.numpy(),
+            out,
         )
         return torch.from_numpy(out)
 
@@ -369,15 +382,21 @@ def _csr_matmul(mesh: SimplexMesh, w: Tensor, X: Tensor) -> Tensor:
         if _backend.uses_numba(vals):
             y = np.empty(tuple(x.shape), dtype=vals.numpy().dtype)
             topo.csr_matmul(
-                mesh._row_ptr.numpy(), mesh._indices[1].numpy(), vals.numpy(),
-                x.detach().contiguous().numpy(), y,
+                mesh._row_ptr.numpy(),
+                mesh._indices[1].numpy(),
+                vals.numpy(),
+                x.detach().contiguous().numpy(),
+                y,
             )
             out.append(torch.from_numpy(y))
         else:
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
                 L = torch.sparse_csr_tensor(
-                    mesh._row_ptr.to(vals.device), mesh._indices[1], vals, (V, V),
+                    mesh._row_ptr.to(vals.device),
+                    mesh._indices[1],
+                    vals,
+                    (V, V),
                     check_invariants=False,
                 )
             out.append(L @ x)

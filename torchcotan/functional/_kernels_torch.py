@@ -33,7 +33,7 @@ def _edge_rows(verts: Tensor, simplices: Tensor) -> Tensor:
 def _qr(E: Tensor, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     """Upper-triangular R with E^T = Q R (modified Gram-Schmidt); sqrt(det G); validity mask."""
     n = E.shape[-2]
-    R = E.new_zeros(E.shape[:-2] + (n, n))
+    R = E.new_zeros((*E.shape[:-2], n, n))
     qs: list[Tensor] = []
     sqrtdet = E.new_ones(E.shape[:-2])
     scale = E.new_ones(E.shape[:-2])
@@ -69,7 +69,7 @@ def _gram_bar(T: Tensor, vol: Tensor, wbar: Tensor, pa: Tensor, pb: Tensor) -> T
     """Gbar = V (<Kbar, A>/2 A - A Kbar A) for the upstream gradient of the pair weights."""
     k = T.shape[-2]
     half = -0.5 * wbar
-    Kfb = wbar.new_zeros(wbar.shape[:-1] + (k, k))
+    Kfb = wbar.new_zeros((*wbar.shape[:-1], k, k))
     Kfb[..., pa, pb] = half
     Kfb[..., pb, pa] = half
     Kbar = Kfb[..., 1:, 1:] - Kfb[..., :1, 1:] - Kfb[..., 1:, :1] + Kfb[..., :1, :1]
@@ -118,8 +118,10 @@ def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tenso
     vol = torch.where(valid, sqrtdet / math.factorial(n), 0.0)
     w = _pair_weights(_inverse_rows(R, valid), vol, pa, pb)
     rel = torch.cat([torch.zeros_like(E[..., :1, :]), E], dim=-2)  # p_a - p_0
-    contrib = (volbar.to(_WORK) * 1.0)[..., None, None] * w[..., None] * (
-        rel[..., pa, :] - rel[..., pb, :]
+    contrib = (
+        (volbar.to(_WORK) * 1.0)[..., None, None]
+        * w[..., None]
+        * (rel[..., pa, :] - rel[..., pb, :])
     )
     pbar = torch.zeros_like(rel)
     pbar.index_add_(-2, pa, contrib)
@@ -130,7 +132,7 @@ def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tenso
 def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     """R (upper) with G = R^T R; sqrt(det G); status (0 valid, 1 degenerate, 2 not realisable)."""
     pidx = pair_index_table(n)
-    R = sq.new_zeros(sq.shape[:-1] + (n, n))
+    R = sq.new_zeros((*sq.shape[:-1], n, n))
     status = torch.zeros(sq.shape[:-1], dtype=torch.int8, device=sq.device)
     sqrtdet = sq.new_ones(sq.shape[:-1])
     neg_tol = math.sqrt(tol)

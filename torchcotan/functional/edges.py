@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _edge_order_list(n: int) -> tuple[tuple[int, int], ...]:
     return tuple((a, b) for a in range(n + 1) for b in range(a + 1, n + 1))
 
@@ -32,7 +32,7 @@ def simplex_edge_order(n: int) -> Tensor:
     return torch.tensor(_edge_order_list(n), dtype=torch.int64)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def pair_index_table(n: int) -> tuple[tuple[int, ...], ...]:
     """(n+1) x (n+1) table: entry [a][b] is the position of pair (min, max) in the edge order."""
     table = [[0] * (n + 1) for _ in range(n + 1)]

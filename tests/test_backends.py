@@ -1,0 +1,93 @@
+"""The numba kernels, the unrolled triangle/tet kernels and the torch kernels agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import kuhn_mesh, load, random_simplices
+
+import torchcotan as tc
+from torchcotan.functional import _kernels_numba as nbk
+from torchcotan.functional import _local
+
+
+def _everything(verts: torch.Tensor, simplices: torch.Tensor) -> list[torch.Tensor]:
+    mesh = tc.SimplexMesh(simplices, verts.shape[0])
+    v = verts.clone().requires_grad_(True)
+    X = torch.linspace(-1, 1, verts.shape[0], dtype=verts.dtype)[:, None].repeat(1, 2)
+    out = [
+        mesh.cotan_weights(v),
+        mesh.simplex_volumes(v),
+        mesh.cotan_laplacian(v).values(),
+        mesh.mass_matrix(v, "full").values(),
+        mesh.apply_laplacian(v, X),
+    ]
+    loss = sum((o * o).sum() for o in out) + mesh.dirichlet_energy(v, X)
+    (grad,) = torch.autograd.grad(loss, v)
+    return [o.detach() for o in out] + [grad]
+
+
+@pytest.mark.parametrize(
+    ("n", "m"), [(1, 2), (2, 2), (2, 3), (3, 3), (3, 5), (4, 4), (5, 6), (6, 6)]
+)
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_numba_and_torch_agree(n: int, m: int, dtype: torch.dtype) -> None:
+    if n == m:
+        verts, simplices = kuhn_mesh(n, k=2 if n <= 4 else 1, jitter=0.2, seed=1, dtype=dtype)
+    else:
+        verts, simplices = random_simplices(n, m, num=10, seed=2, dtype=dtype)
+    with tc.use_backend("numba"):
+        a = _everything(verts, simplices)
+    with tc.use_backend("torch"):
+        b = _everything(verts, simplices)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    for x, y in zip(a, b, strict=True):
+        torch.testing.assert_close(x, y, rtol=tol, atol=tol * float(y.abs().max()))
+
+
+@pytest.mark.parametrize(
+    ("name", "kernel"),
+    [
+        ("spot.obj", nbk.edge_weights_forward_tri3),
+        ("octopus-low.mesh", nbk.edge_weights_forward_tet3),
+    ],
+)
+def test_unrolled_kernels_match_generic(name: str, kernel: object) -> None:
+    verts, simplices = load(name)
+    mesh = tc.SimplexMesh(simplices)
+    v, s, pe = verts[None].numpy(), simplices.numpy(), mesh.pair_edges.numpy()
+    pa, pb = _local._np_pairs(mesh.n)
+    tol = _local.degeneracy_tol(torch.float64)
+    fast = np.zeros((1, 1, mesh.num_edges + 1))
+    generic = np.zeros((1, 1, mesh.num_edges + 1))
+    kernel(v, s, pe, pa, pb, tol, fast)  # type: ignore[operator]
+    nbk.edge_weights_forward(v, s, pe, pa, pb, tol, generic)
+    np.testing.assert_allclose(fast, generic, rtol=1e-12, atol=1e-12 * np.abs(generic).max())
+    vol_fast = np.empty((1, s.shape[0]))
+    vol_generic = np.empty((1, s.shape[0]))
+    {2: nbk.volumes_forward_tri3, 3: nbk.volumes_forward_tet3}[mesh.n](v, s, tol, vol_fast)
+    nbk.volumes_forward(v, s, tol, vol_generic)
+    np.testing.assert_allclose(vol_fast, vol_generic, rtol=1e-13)
+
+
+def test_backend_switch_is_scoped_and_checked() -> None:
+    assert tc.get_backend() == "auto"
+    with tc.use_backend("torch"):
+        assert tc.get_backend() == "torch"
+    assert tc.get_backend() == "auto"
+    with (
+        pytest.raises(ValueError, match=r"backend must be one of .*got 'cuda'"),
+        tc.use_backend("cuda"),
+    ):
+        pass
+    verts, faces = kuhn_mesh(2)
+    with (
+        tc.use_backend("numba"),
+        pytest.raises(ValueError, match=r"numba backend takes CPU float32/float64"),
+    ):
+        tc.cotan_laplacian(verts.to(torch.bfloat16), faces)
+    # the torch backend takes what numba cannot
+    with tc.use_backend("auto"):
+        L = tc.cotan_laplacian(verts.to(torch.bfloat16), faces)
+    assert L.dtype == torch.bfloat16

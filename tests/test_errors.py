@@ -1,0 +1,135 @@
+"""Bad input raises a ValueError/TypeError naming the argument, what was expected and what came."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import kuhn_mesh
+
+import torchcotan as tc
+
+V3 = torch.rand(4, 3, dtype=torch.float64)
+TET = torch.tensor([[0, 1, 2, 3]])
+
+
+def test_simplices_must_be_integer() -> None:
+    with pytest.raises(
+        TypeError, match=r"simplices must have an integer dtype .*got torch.float32"
+    ):
+        tc.cotan_laplacian(V3, TET.float())
+
+
+def test_simplices_must_be_tensor() -> None:
+    with pytest.raises(TypeError, match=r"simplices must be a torch.Tensor .*got ndarray"):
+        tc.cotan_laplacian(V3, np.array([[0, 1, 2]]))
+
+
+@pytest.mark.parametrize("bad", [torch.tensor([0, 1, 2]), torch.zeros((2, 1), dtype=torch.int64)])
+def test_simplices_rank_and_width(bad: torch.Tensor) -> None:
+    with pytest.raises(ValueError, match=r"simplices must have shape \(S, n\+1\) with n >= 1, got"):
+        tc.cotan_laplacian(V3, bad)
+
+
+def test_index_out_of_range() -> None:
+    with pytest.raises(
+        ValueError,
+        match=r"simplices index out of range: expected values in \[0, 4\), got values in \[0, 7\]",
+    ):
+        tc.cotan_laplacian(torch.rand(4, 3), torch.tensor([[0, 1, 2, 7]]))
+    with pytest.raises(ValueError, match=r"simplices index out of range.*\[-1, 2\]"):
+        tc.cotan_laplacian(torch.rand(4, 3), torch.tensor([[0, -1, 2]]))
+
+
+def test_n_greater_than_m() -> None:
+    with pytest.raises(
+        ValueError, match=r"ambient dimension m >= n: simplices have n = 3, verts have m = 2"
+    ):
+        tc.cotan_laplacian(torch.rand(4, 2), TET)
+
+
+def test_verts_must_be_floating_tensor() -> None:
+    with pytest.raises(TypeError, match=r"verts must have a floating dtype .*got torch.int64"):
+        tc.cotan_laplacian(torch.ones(4, 3, dtype=torch.int64), TET)
+    with pytest.raises(TypeError, match=r"verts must be a torch.Tensor, got list"):
+        tc.cotan_laplacian([[0.0, 0.0, 0.0]], TET)
+    with pytest.raises(
+        ValueError, match=r"verts must have shape \(V, m\) or \(B, V, m\), got \(12,\)"
+    ):
+        tc.cotan_laplacian(torch.rand(12), TET)
+
+
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_verts_must_be_finite(value: float) -> None:
+    v = V3.clone()
+    v[2, 1] = value
+    with pytest.raises(ValueError, match=r"verts must be finite, got NaN or Inf"):
+        tc.cotan_laplacian(v, TET)
+
+
+def test_vertex_count_mismatch() -> None:
+    mesh = tc.SimplexMesh(TET)
+    with pytest.raises(ValueError, match=r"verts must have 4 vertices .*got shape \(5, 3\)"):
+        mesh.cotan_laplacian(torch.rand(5, 3))
+
+
+def test_field_shape_and_batch_mismatch() -> None:
+    verts, tets = kuhn_mesh(3, k=1)
+    mesh = tc.SimplexMesh(tets)
+    with pytest.raises(
+        ValueError, match=r"X must have shape \(8, C\) or \(B, 8, C\), got \(7, 2\)"
+    ):
+        mesh.apply_laplacian(verts, torch.rand(7, 2, dtype=torch.float64))
+    batch = torch.stack([verts, verts, verts])
+    with pytest.raises(ValueError, match=r"X has batch size 2 but verts has batch size 3"):
+        mesh.dirichlet_energy(batch, torch.rand(2, 8, 1, dtype=torch.float64))
+    with pytest.raises(TypeError, match=r"X must have a floating dtype"):
+        mesh.apply_laplacian(verts, torch.ones(8, 2, dtype=torch.int64))
+    with pytest.raises(
+        ValueError, match=r"weights must have shape \(19,\) or \(B, 19\), got \(3,\)"
+    ):
+        mesh.laplacian_from_weights(torch.ones(3))
+
+
+def test_sq_lengths_width_and_values() -> None:
+    with pytest.raises(
+        ValueError, match=r"sq_lengths must have shape \(1, 6\) or \(B, 1, 6\).*got \(1, 5\)"
+    ):
+        tc.cotan_laplacian_intrinsic(torch.ones(1, 5), TET)
+    with pytest.raises(ValueError, match=r"sq_lengths must be non-negative"):
+        tc.cotan_laplacian_intrinsic(-torch.ones(1, 6), TET)
+    with pytest.raises(ValueError, match=r"sq_lengths must be finite"):
+        tc.cotan_laplacian_intrinsic(torch.full((1, 6), float("nan")), TET)
+    with pytest.raises(TypeError, match=r"sq_lengths must have a floating dtype"):
+        tc.cotan_laplacian_intrinsic(torch.ones(1, 6, dtype=torch.int64), TET)
+
+
+def test_sq_lengths_violating_triangle_inequality(backend: str) -> None:
+    # a "triangle" with sides 1, 1, 3 is not realisable
+    sq = torch.tensor([[1.0, 1.0, 9.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"realisable in Euclidean space .*the first is simplex 0"):
+        tc.cotan_weights_intrinsic(sq, torch.tensor([[0, 1, 2]]))
+    # four faces that are triangles but no tetrahedron (Cayley-Menger determinant < 0)
+    sq4 = torch.tensor([[1.0, 1.0, 1.0, 1.0, 1.0, 3.9]], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"Cayley-Menger"):
+        tc.cotan_weights_intrinsic(sq4, TET)
+
+
+def test_mass_kind() -> None:
+    with pytest.raises(ValueError, match=r'kind must be "lumped" or "full", got \'consistent\''):
+        tc.mass_matrix(V3, TET, kind="consistent")
+
+
+def test_num_verts() -> None:
+    with pytest.raises(ValueError, match=r"num_verts must be a non-negative int, got -1"):
+        tc.SimplexMesh(TET, num_verts=-1)
+
+
+def test_pack_errors() -> None:
+    with pytest.raises(ValueError, match=r"pack needs at least one"):
+        tc.pack([])
+    tri = (torch.rand(3, 3), torch.tensor([[0, 1, 2]]))
+    with pytest.raises(
+        ValueError, match=r"meshes\[1\] has m = 3, n = 3 but meshes\[0\] has m = 3, n = 2"
+    ):
+        tc.pack([tri, (V3, TET)])

@@ -1,0 +1,98 @@
+"""SimplexMesh's topology against torch.unique, its methods against the functional API, packing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import dense, kuhn_mesh, load
+
+import torchcotan as tc
+
+
+@pytest.mark.parametrize("name", ["spot.obj", "camelhead.off", "octopus-low.mesh"])
+def test_edges_match_torch_unique(name: str) -> None:
+    verts, simplices = load(name)
+    mesh = tc.SimplexMesh(simplices)
+    order = tc.simplex_edge_order(mesh.n)
+    pairs = torch.stack([simplices[:, order[:, 0]], simplices[:, order[:, 1]]], -1)
+    pairs = pairs.sort(-1).values.reshape(-1, 2)
+    ref, inv = torch.unique(pairs, dim=0, return_inverse=True)
+    assert torch.equal(mesh.edges, ref)
+    assert torch.equal(mesh.pair_edges.reshape(-1), inv)
+    L = tc.cotan_laplacian(verts, simplices)
+    idx = L.indices()
+    key = idx[0] * mesh.num_verts + idx[1]
+    assert L.is_coalesced() and bool((key[1:] > key[:-1]).all())
+    assert L._nnz() == 2 * mesh.num_edges + mesh.num_verts
+
+
+def test_boundary() -> None:
+    verts, faces = load("camelhead.off")
+    mesh = tc.SimplexMesh(faces)
+    bfaces = mesh.boundary_faces
+    assert bfaces.shape[1] == 2 and bfaces.shape[0] > 0
+    closed = tc.SimplexMesh(load("spot.obj")[1])
+    assert closed.boundary_faces.shape[0] == 0 and not closed.boundary_vertices.any()
+    # a Kuhn grid's boundary vertices are those on the cube's faces
+    verts, tets = kuhn_mesh(3, k=3)
+    on_face = ((verts == 0) | (verts == 1)).any(1)
+    assert torch.equal(tc.SimplexMesh(tets).boundary_vertices, on_face)
+
+
+def test_methods_match_functional_api() -> None:
+    verts, tets = load("octopus-low.mesh")
+    mesh = tc.SimplexMesh(tets)
+    X = torch.randn(verts.shape[0], 3, dtype=torch.float64)
+    np.testing.assert_array_equal(
+        dense(mesh.cotan_laplacian(verts)), dense(tc.cotan_laplacian(verts, tets))
+    )
+    np.testing.assert_array_equal(
+        dense(mesh.mass_matrix(verts, "full")), dense(tc.mass_matrix(verts, tets, "full"))
+    )
+    torch.testing.assert_close(mesh.apply_laplacian(verts, X), tc.apply_laplacian(verts, tets, X))
+    torch.testing.assert_close(
+        mesh.apply_laplacian(verts, X), dense_matmul(mesh.cotan_laplacian(verts), X)
+    )
+    torch.testing.assert_close(
+        mesh.dirichlet_energy(verts, X),
+        0.5 * (X * dense_matmul(mesh.cotan_laplacian(verts), X)).sum(),
+    )
+    edges, w = tc.cotan_weights(verts, tets)
+    assert torch.equal(edges, mesh.edges)
+    assert torch.equal(
+        mesh.laplacian_from_weights(w).values(), mesh.cotan_laplacian(verts).values()
+    )
+    assert "num_edges" in repr(mesh)
+
+
+def dense_matmul(A: torch.Tensor, X: torch.Tensor) -> torch.Tensor:
+    return A.to_dense() @ X
+
+
+def test_int32_simplices_accepted() -> None:
+    verts, faces = load("bunny.off")
+    a = tc.cotan_laplacian(verts, faces.int())
+    b = tc.cotan_laplacian(verts, faces)
+    assert torch.equal(a.values(), b.values())
+
+
+def test_pack_is_block_diagonal(backend: str) -> None:
+    a = load("octopus-low.mesh")
+    b = kuhn_mesh(3, k=2, jitter=0.1)
+    packed = tc.pack([a, b])
+    L = dense(tc.cotan_laplacian(packed.verts, packed.simplices))
+    na = a[0].shape[0]
+    np.testing.assert_array_equal(L[:na, na:], 0)
+    np.testing.assert_allclose(L[:na, :na], dense(tc.cotan_laplacian(*a)), atol=1e-13)
+    np.testing.assert_allclose(L[na:, na:], dense(tc.cotan_laplacian(*b)), atol=1e-13)
+    assert packed.vert_to_mesh.tolist() == [0] * na + [1] * b[0].shape[0]
+    parts = packed.split(packed.verts)
+    assert torch.equal(parts[1], b[0]) and packed.vert_offsets.tolist() == [
+        0,
+        na,
+        na + b[0].shape[0],
+    ]
+    assert (
+        packed.mesh().num_edges == tc.SimplexMesh(a[1]).num_edges + tc.SimplexMesh(b[1]).num_edges
+    )
