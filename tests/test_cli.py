@@ -38,6 +38,8 @@ def test_load_mesh_formats(tmp_path: Path) -> None:
     quads = tmp_path / "quad.vtk"
     import meshio
 
-    meshio.write(quads, meshio.Mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [("quad", [[0, 1, 2, 3]])]))
+    meshio.write(
+        quads, meshio.Mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [("quad", [[0, 1, 2, 3]])])
+    )
     with pytest.raises(ValueError, match=r"holds no simplex cells \(found \['quad'\]\)"):
         load_mesh(quads)

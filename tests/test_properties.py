@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 import torch
 from conftest import dense, embed, kuhn_mesh, load, random_simplices
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial import Delaunay
 
 import torchcotan as tc
@@ -153,3 +155,18 @@ def test_mass_matrices_integrate_constants_and_agree() -> None:
     Ml, Mf = dense(tc.mass_matrix(verts, tets)), dense(tc.mass_matrix(verts, tets, kind="full"))
     np.testing.assert_allclose(Ml.diagonal(), Mf.sum(1), rtol=1e-12)  # lumping = row sums
     assert np.linalg.eigvalsh(Mf).min() > 0
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 4), extra=st.integers(0, 2), seed=st.integers(0, 10_000))
+def test_identity_and_row_sums_on_random_meshes(n: int, extra: int, seed: int) -> None:
+    verts, simplices = random_simplices(n, n + extra, num=5, seed=seed)
+    mesh = tc.SimplexMesh(simplices, verts.shape[0])
+    v = verts.clone().requires_grad_(True)
+    (grad,) = torch.autograd.grad(mesh.simplex_volumes(v).sum(), v)
+    LV = mesh.apply_laplacian(verts, verts)
+    scale = float(LV.abs().max()) + 1e-300
+    assert float((grad - LV).abs().max()) <= 1e-9 * scale
+    L = dense(mesh.cotan_laplacian(verts))
+    assert np.abs(L.sum(1)).max() <= 1e-9 * np.abs(L).max()
+    assert np.linalg.eigvalsh(L).min() >= -1e-9 * np.abs(L).max()

@@ -31,18 +31,30 @@ def _info(path: str | None) -> int:
     identity_err = float((grad - LV).abs().max() / LV.abs().max().clamp_min(1e-300))
     print(f"mesh            {source}{'  (bundled sample)' if path is None else ''}")
     print(f"dimension       n = {n} simplices in R^{m}")
-    print(f"counts          {mesh.num_verts} vertices, {mesh.num_edges} edges, {mesh.num_simplices} simplices")
-    print(f"boundary        {mesh.boundary_faces.shape[0]} faces, {int(mesh.boundary_vertices.sum())} vertices")
-    print(f"total volume    {float(vol.sum()):.6g}   (degenerate simplices: {int((vol == 0).sum())})")
-    print(f"cotan weights   min {float(w.min()):.4g}, max {float(w.max()):.4g}, negative: {int((w < 0).sum())}")
-    print(f"L               {L.shape[0]} x {L.shape[1]}, {L._nnz()} stored entries, positive semidefinite")
+    print(
+        f"counts          {mesh.num_verts} vertices, {mesh.num_edges} edges, {mesh.num_simplices} simplices"
+    )
+    print(
+        f"boundary        {mesh.boundary_faces.shape[0]} faces, {int(mesh.boundary_vertices.sum())} vertices"
+    )
+    print(
+        f"total volume    {float(vol.sum()):.6g}   (degenerate simplices: {int((vol == 0).sum())})"
+    )
+    print(
+        f"cotan weights   min {float(w.min()):.4g}, max {float(w.max()):.4g}, negative: {int((w < 0).sum())}"
+    )
+    print(
+        f"L               {L.shape[0]} x {L.shape[1]}, {L._nnz()} stored entries, positive semidefinite"
+    )
     print(f"eq. (1)         |grad vol - L verts| / |L verts| = {identity_err:.2e}")
     print(f"timing          topology {t_topology * 1e3:.1f} ms, values {t_values * 1e3:.1f} ms")
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="torchcotan", description="The n-dimensional cotan Laplacian.")
+    parser = argparse.ArgumentParser(
+        prog="torchcotan", description="The n-dimensional cotan Laplacian."
+    )
     sub = parser.add_subparsers(dest="command")
     info = sub.add_parser("info", help="dimension, counts, boundary, volume, weights of a mesh")
     info.add_argument("mesh", nargs="?", help="a mesh file (default: the bundled sample, spot)")

@@ -191,7 +191,7 @@ def _part_range(part, nparts, S):  # type: ignore[no-untyped-def]
     return (S * part) // nparts, (S * (part + 1)) // nparts
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def edge_weights_forward(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
     """Accumulate pair weights into edges: partial (nparts, B, E), zeroed, one slab per part.
 
@@ -226,7 +226,7 @@ def edge_weights_forward(verts, simp, pair_edge, pa, pb, tol, partial):  # type:
                 out[pair_edge[s, p]] += w[p]
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def volumes_forward(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
     """Volumes (B, S) from verts (B, V, m) and simplices (S, n+1)."""
     B = verts.shape[0]
@@ -248,7 +248,7 @@ def volumes_forward(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
             vol_out[bi, s] = sqrtdet / nfact if valid else 0.0
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def edge_weights_backward(verts, simp, pair_edge, pa, pb, tol, wbar, partial):  # type: ignore[no-untyped-def]
     """Vertex gradients for upstream edge-weight gradients wbar (B, E): partial (nparts, B, V, m)."""
     nparts, B, _, m = partial.shape
@@ -293,7 +293,7 @@ def edge_weights_backward(verts, simp, pair_edge, pa, pb, tol, wbar, partial):  
                 out[i0, c] -= total
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def volumes_backward(verts, simp, pa, pb, tol, volbar, partial):  # type: ignore[no-untyped-def]
     """The note's eq. (1), grad_{p_a} V = sum_b w_ab (p_a - p_b), times volbar (B, S).
 
@@ -335,7 +335,7 @@ def volumes_backward(verts, simp, pa, pb, tol, volbar, partial):  # type: ignore
                     out[ib, c] -= g * w[p] * d
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def intrinsic_forward(sq, pa, pb, pair_index, tol, w_out, vol_out, status_out):  # type: ignore[no-untyped-def]
     """Pair weights and volumes (B, S, P), (B, S) from squared edge lengths (B, S, P)."""
     B, S, P = sq.shape
@@ -368,7 +368,7 @@ def intrinsic_forward(sq, pa, pb, pair_index, tol, w_out, vol_out, status_out): 
                 w_out[bi, s, p] = w[p]
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def intrinsic_backward(sq, pa, pb, pair_index, tol, wbar, sqbar_out):  # type: ignore[no-untyped-def]
     """Gradient (B, S, P) with respect to the squared edge lengths for upstream wbar."""
     B, S, P = sq.shape
@@ -484,7 +484,7 @@ def _tet3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
     return True, vol, w01, w02, w03, w12, w13, w23
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def edge_weights_forward_tri3(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
     """``edge_weights_forward`` for triangles in R^3."""
     nparts, B, _ = partial.shape
@@ -503,7 +503,7 @@ def edge_weights_forward_tri3(verts, simp, pair_edge, pa, pb, tol, partial):  # 
                 out[pair_edge[s, 2]] += w12
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def edge_weights_forward_tet3(verts, simp, pair_edge, pa, pb, tol, partial):  # type: ignore[no-untyped-def]
     """``edge_weights_forward`` for tetrahedra in R^3."""
     nparts, B, _ = partial.shape
@@ -525,7 +525,7 @@ def edge_weights_forward_tet3(verts, simp, pair_edge, pa, pb, tol, partial):  # 
                 out[pair_edge[s, 5]] += w23
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def volumes_forward_tri3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
     B = verts.shape[0]
     S = simp.shape[0]
@@ -535,7 +535,7 @@ def volumes_forward_tri3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-
             vol_out[bi, s] = _tri3(vb, simp, s, tol)[1]
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def volumes_forward_tet3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-def]
     B = verts.shape[0]
     S = simp.shape[0]

@@ -47,10 +47,6 @@ def _num_parts(S: int) -> int:
     return max(1, min(numba.get_num_threads(), S // 4096))
 
 
-def _check_numba(t: Tensor) -> bool:
-    return _backend.uses_numba(t)
-
-
 def edge_weights(
     verts: Tensor, simplices: Tensor, pair_edge: Tensor, num_edges: int, tol: float
 ) -> Tensor:
@@ -59,7 +55,7 @@ def edge_weights(
     Pairs mapped to index num_edges (a repeated vertex) are dropped.
     """
     B = verts.shape[0]
-    if not _check_numba(verts):
+    if not _backend.uses_numba(verts):
         w, _ = tk.weights_forward(verts, simplices, tol)
         out = w.new_zeros((B, num_edges + 1))
         out.index_add_(1, pair_edge.reshape(-1), w.reshape(B, -1))
@@ -79,7 +75,7 @@ def edge_weights_backward(
     """Gradient (B, V, m) of <wbar, edge_weights(verts)> with respect to verts."""
     B, V, m = verts.shape
     wbar = torch.cat([wbar, wbar.new_zeros((B, 1))], dim=1)  # the dropped-pair slot
-    if not _check_numba(verts):
+    if not _backend.uses_numba(verts):
         local_bar = wbar[:, pair_edge]
         local = tk.weights_backward(verts, simplices, tol, local_bar)
         return _scatter_to_verts(local, simplices, V)
@@ -91,7 +87,7 @@ def edge_weights_backward(
 
 
 def volumes_forward(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
-    if not _check_numba(verts):
+    if not _backend.uses_numba(verts):
         return tk.volumes_forward(verts, simplices, tol)
     v, s = _np(verts), _np(simplices)
     vol = np.empty((v.shape[0], s.shape[0]), dtype=v.dtype)
@@ -103,7 +99,7 @@ def volumes_forward(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
 def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tensor) -> Tensor:
     """The note's eq. (1) applied to volbar (B, S): gradient (B, V, m)."""
     B, V, m = verts.shape
-    if not _check_numba(verts):
+    if not _backend.uses_numba(verts):
         return _scatter_to_verts(tk.volumes_backward(verts, simplices, tol, volbar), simplices, V)
     v, s = _np(verts), _np(simplices)
     pa, pb = _np_pairs(s.shape[1] - 1)

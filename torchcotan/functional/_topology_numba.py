@@ -51,7 +51,7 @@ def _collect(ptr, hi, lo, mark, buf):  # type: ignore[no-untyped-def]
     return u
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, nogil=True)
 def build_edges(simp, pa, pb, V, nthreads):  # type: ignore[no-untyped-def]
     """Unique edges (E, 2), lo < hi, lexicographic; pair_edge (S, P) (E for a repeated vertex);
     and edge_ptr (V + 1): edges of lower endpoint i are edge_ptr[i]:edge_ptr[i+1]."""
@@ -137,7 +137,7 @@ def build_rows(edges, edge_ptr, V):  # type: ignore[no-untyped-def]
     return lower_ptr, lower_edge, row_ptr, indices
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True, parallel=True, nogil=True)
 def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_edge, row_ptr, out):  # type: ignore[no-untyped-def]
     """Values (B, nnz) of the coalesced symmetric matrix: sign * off (B, E) off the diagonal and,
     on it, either the row sums of off or diag (B, V)."""
@@ -163,7 +163,7 @@ def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_e
         out[b, dpos] = acc if diag_is_row_sum else diag[b, i]
 
 
-@nb.njit(cache=True, parallel=True, error_model="numpy")
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def csr_matmul(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
     """out (V, C) = A X for the CSR matrix (row_ptr, col, values); rows in parallel."""
     V = row_ptr.shape[0] - 1
