@@ -36,11 +36,23 @@ def load_mesh(
     if p.suffix.lower() in _SURFACE_SUFFIXES:
         import trimesh
 
-        mesh: Any = trimesh.load(p, process=False, force="mesh")
+        # skip_materials and no force="mesh": textures are not needed, and copying them would
+        # need Pillow; a multi-object scene is concatenated by hand for the same reason
+        loaded: Any = trimesh.load(p, process=False, skip_materials=True)
+        parts = list(loaded.geometry.values()) if isinstance(loaded, trimesh.Scene) else [loaded]
+        if not parts:
+            raise ValueError(f"{str(p)!r} holds an empty mesh (no geometry)")
         if p.suffix.lower() == ".obj":
-            mesh.merge_vertices(merge_tex=True, merge_norm=True)
-        verts = np.asarray(mesh.vertices, dtype=np.float64)
-        simplices = np.asarray(mesh.faces, dtype=np.int64)
+            for part in parts:
+                part.merge_vertices(merge_tex=True, merge_norm=True)
+        offsets = np.cumsum([0] + [len(part.vertices) for part in parts])
+        verts = np.concatenate([np.asarray(part.vertices, dtype=np.float64) for part in parts])
+        simplices = np.concatenate(
+            [
+                np.asarray(part.faces, dtype=np.int64) + off
+                for part, off in zip(parts, offsets, strict=False)
+            ]
+        )
     else:
         import meshio
 
