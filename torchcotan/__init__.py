@@ -3,6 +3,7 @@
 L is positive semidefinite (``L_ij = -w_ij``, ``L_ii = sum_j w_ij``); libigl's ``cotmatrix`` is -L.
 """
 
+from . import nn
 from ._backend import get_backend, use_backend
 from .functional import (
     apply_laplacian,
@@ -11,9 +12,11 @@ from .functional import (
     cotan_weights,
     cotan_weights_intrinsic,
     dirichlet_energy,
+    laplacian_smoothing,
     mass_matrix,
     simplex_edge_order,
     simplex_volumes,
+    solve_shifted,
     squared_edge_lengths,
 )
 from .packing import PackedMeshes, pack
@@ -32,10 +35,13 @@ __all__ = [
     "cotan_weights_intrinsic",
     "dirichlet_energy",
     "get_backend",
+    "laplacian_smoothing",
     "mass_matrix",
+    "nn",
     "pack",
     "simplex_edge_order",
     "simplex_volumes",
+    "solve_shifted",
     "squared_edge_lengths",
     "use_backend",
 ]

@@ -20,9 +20,10 @@ from ._checks import (
     check_sq_lengths,
     check_verts,
 )
-from .functional import _local
+from .functional import _local, smoothing
 from .functional import _topology_numba as topo
 from .functional.edges import simplex_edge_order, squared_edge_lengths_unchecked
+from .functional.solve import spd_solve
 
 
 class SimplexMesh:
@@ -213,6 +214,25 @@ class SimplexMesh:
         d = Xb.index_select(1, self.edges[:, 0]) - Xb.index_select(1, self.edges[:, 1])
         energy = 0.5 * (wb * (d * d).sum(-1)).sum(-1)
         return energy if (w.ndim == 2 or x_batched) else energy[0]
+
+    def solve(self, values: Tensor, B: Tensor) -> Tensor:
+        """Solve A X = B for an SPD matrix with ``values`` (nnz,) on this mesh's pattern of L.
+
+        Sparse Cholesky, cached while the values are unchanged; differentiable w.r.t. values and B.
+        """
+        return spd_solve(self, values, B)
+
+    def solve_shifted(
+        self, verts: Tensor, B: Tensor, t: float | Tensor, kind: str = "lumped"
+    ) -> Tensor:
+        """Solve ``(M + t L) X = B``; differentiable w.r.t. verts, t and B (see ``solve_shifted``)."""
+        return smoothing.solve_shifted(self, verts, B, t, kind)
+
+    def laplacian_smoothing(
+        self, verts: Tensor, method: str = "implicit", **options: Any
+    ) -> Tensor:
+        """Explicit, implicit or Taubin smoothing; see ``torchcotan.laplacian_smoothing``."""
+        return smoothing.laplacian_smoothing(self, verts, method, **options)
 
     # ----------------------------------------------------------------------------- topology
     @functools.cached_property

@@ -8,8 +8,10 @@ from .laplacian import (
     cotan_weights,
     cotan_weights_intrinsic,
     dirichlet_energy,
+    laplacian_smoothing,
     mass_matrix,
     simplex_volumes,
+    solve_shifted,
     squared_edge_lengths,
 )
 
@@ -20,8 +22,10 @@ __all__ = [
     "cotan_weights",
     "cotan_weights_intrinsic",
     "dirichlet_energy",
+    "laplacian_smoothing",
     "mass_matrix",
     "simplex_edge_order",
     "simplex_volumes",
+    "solve_shifted",
     "squared_edge_lengths",
 ]

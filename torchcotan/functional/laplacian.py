@@ -133,3 +133,29 @@ def dirichlet_energy(verts: Tensor, simplices: Tensor, X: Tensor) -> Tensor:
     Differentiable w.r.t. verts and X, with no dense V x V tensor.
     """
     return _mesh(verts, simplices, None).dirichlet_energy(verts, X)
+
+
+def solve_shifted(
+    verts: Tensor, simplices: Tensor, B: Tensor, t: float | Tensor, kind: str = "lumped"
+) -> Tensor:
+    """Solve ``(M + t L) X = B`` by sparse Cholesky, differentiable w.r.t. verts, t and B.
+
+    ``kind`` picks the mass matrix ("lumped" or "full"). For repeated solves build a
+    ``SimplexMesh`` once: its factorisation is cached and reused while verts and t are unchanged.
+    Shapes: verts (V, m), B (V,) or (V, C) -> like B.
+    """
+    return _mesh(verts, simplices, None).solve_shifted(verts, B, t, kind)
+
+
+def laplacian_smoothing(
+    verts: Tensor, simplices: Tensor, method: str = "implicit", **options: Any
+) -> Tensor:
+    """Laplacian smoothing of the positions (or of a field ``X=...``) on any simplicial mesh.
+
+    ``method``: "explicit" (``x <- x - step M^{-1} L x``), "implicit" (``(M + step L) x' = M x``,
+    mean-curvature flow) or "taubin" (lambda/mu steps on ``D^{-1} L``). Options: ``step``
+    (scale-aware default), ``iterations``, ``taubin_mu``, ``rebuild``, ``pinned`` (mask, indices
+    or "boundary"), ``X``. Differentiable w.r.t. verts, X and a tensor step.
+    Shapes: verts (V, m) -> (V, m) (or X's shape).
+    """
+    return _mesh(verts, simplices, None).laplacian_smoothing(verts, method, **options)

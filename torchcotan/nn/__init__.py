@@ -1,0 +1,5 @@
+"""Thin ``torch.nn.Module`` wrappers: they hold options and parameters and call functional code."""
+
+from .smoothing import LaplacianSmoothing
+
+__all__ = ["LaplacianSmoothing"]
