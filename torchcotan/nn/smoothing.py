@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
-from ..simplex_mesh import SimplexMesh
+if TYPE_CHECKING:
+    from ..simplex_mesh import SimplexMesh
 
 
 class LaplacianSmoothing(nn.Module):
