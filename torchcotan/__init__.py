@@ -6,18 +6,22 @@ L is positive semidefinite (``L_ij = -w_ij``, ``L_ii = sum_j w_ij``); libigl's `
 from . import nn
 from ._backend import get_backend, use_backend
 from .functional import (
+    Eigenpairs,
     apply_laplacian,
     cotan_laplacian,
     cotan_laplacian_intrinsic,
     cotan_weights,
     cotan_weights_intrinsic,
     dirichlet_energy,
+    heat_kernel_signature,
+    laplacian_eigs,
     laplacian_smoothing,
     mass_matrix,
     simplex_edge_order,
     simplex_volumes,
     solve_shifted,
     squared_edge_lengths,
+    wave_kernel_signature,
 )
 from .packing import PackedMeshes, pack
 from .simplex_mesh import SimplexMesh
@@ -25,6 +29,7 @@ from .simplex_mesh import SimplexMesh
 __version__ = "0.1.0"
 
 __all__ = [
+    "Eigenpairs",
     "PackedMeshes",
     "SimplexMesh",
     "__version__",
@@ -35,6 +40,8 @@ __all__ = [
     "cotan_weights_intrinsic",
     "dirichlet_energy",
     "get_backend",
+    "heat_kernel_signature",
+    "laplacian_eigs",
     "laplacian_smoothing",
     "mass_matrix",
     "nn",
@@ -44,4 +51,5 @@ __all__ = [
     "solve_shifted",
     "squared_edge_lengths",
     "use_backend",
+    "wave_kernel_signature",
 ]

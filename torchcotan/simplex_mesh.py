@@ -20,7 +20,7 @@ from ._checks import (
     check_sq_lengths,
     check_verts,
 )
-from .functional import _local, smoothing
+from .functional import _local, smoothing, spectral
 from .functional import _topology_numba as topo
 from .functional.edges import simplex_edge_order, squared_edge_lengths_unchecked
 from .functional.solve import spd_solve
@@ -233,6 +233,17 @@ class SimplexMesh:
     ) -> Tensor:
         """Explicit, implicit or Taubin smoothing; see ``torchcotan.laplacian_smoothing``."""
         return smoothing.laplacian_smoothing(self, verts, method, **options)
+
+    def laplacian_eigs(
+        self, verts: Tensor, k: int, kind: str = "lumped", degenerate_gap: float = 1e-9
+    ) -> spectral.Eigenpairs:
+        """The k smallest eigenpairs of ``L phi = lambda M phi``; see ``torchcotan.laplacian_eigs``."""
+        v, batched = self._verts(verts)
+        if batched:
+            raise ValueError(
+                f"laplacian_eigs takes verts of shape (V, m), got {tuple(verts.shape)}"
+            )
+        return spectral.laplacian_eigs(self, v[0], k, kind, degenerate_gap)
 
     # ----------------------------------------------------------------------------- topology
     @functools.cached_property

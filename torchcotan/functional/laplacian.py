@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .._checks import _describe, check_mass_kind
 from ..simplex_mesh import SimplexMesh
+from .spectral import Eigenpairs
 
 
 def _mesh(verts: Any, simplices: Any, num_verts: int | None, name: str = "verts") -> SimplexMesh:
@@ -159,3 +160,28 @@ def laplacian_smoothing(
     Shapes: verts (V, m) -> (V, m) (or X's shape).
     """
     return _mesh(verts, simplices, None).laplacian_smoothing(verts, method, **options)
+
+
+def laplacian_eigs(
+    verts: Tensor, simplices: Tensor, k: int, kind: str = "lumped", degenerate_gap: float = 1e-9
+) -> Eigenpairs:
+    """The k smallest eigenpairs of the generalized problem ``L phi = lambda M phi``.
+
+    Shift-invert Lanczos (ARPACK) around a small negative shift, with a sparse Cholesky
+    factorisation for the inverse; a dense solver for small meshes or k close to V. Disconnected
+    meshes give one zero eigenvalue per component; vertices with zero mass (unreferenced) are
+    left out and get zero in every eigenvector.
+
+    Gradients w.r.t. verts: exact for the eigenvalues (``dlambda = phi^T (dL - lambda dM) phi``);
+    for the eigenvectors, first-order perturbation theory inside the computed subspace (the
+    components along eigenvectors beyond k are neglected, HodgeNet-style; pairs closer than
+    ``degenerate_gap`` times the largest diagonal entry of L are treated as degenerate and skipped).
+
+    Args:
+        verts: (V, m); simplices: (S, n + 1); k: number of eigenpairs, 1 <= k <= V.
+        kind: mass matrix, "lumped" (default) or "full".
+
+    Returns:
+        ``Eigenpairs(evals (k,) ascending, evecs (V, k))`` with ``evecs.T @ M @ evecs = I``.
+    """
+    return _mesh(verts, simplices, None).laplacian_eigs(verts, k, kind, degenerate_gap)

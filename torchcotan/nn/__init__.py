@@ -1,5 +1,6 @@
 """Thin ``torch.nn.Module`` wrappers: they hold options and parameters and call functional code."""
 
 from .smoothing import LaplacianSmoothing
+from .spectral import SpectralFeatures
 
-__all__ = ["LaplacianSmoothing"]
+__all__ = ["LaplacianSmoothing", "SpectralFeatures"]

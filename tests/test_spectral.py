@@ -1,0 +1,169 @@
+"""Spectra against mathematics nobody here wrote, signatures against their definitions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+import trimesh
+from conftest import dense, kuhn_mesh, load
+
+import torchcotan as tc
+
+
+def _sphere(subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    s = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return torch.tensor(s.vertices), torch.from_numpy(s.faces.astype(np.int64))
+
+
+def test_sphere_spectrum_converges_to_l_l_plus_1() -> None:
+    exact = np.concatenate([[d * (d + 1)] * (2 * d + 1) for d in range(5)])  # 25 eigenvalues
+    errors = []
+    for sub in (2, 3, 4):
+        verts, faces = _sphere(sub)
+        evals, _ = tc.laplacian_eigs(verts, faces, k=25)
+        errors.append(float(np.abs(evals.numpy() - exact).max() / exact.max()))
+        assert abs(float(evals[0])) < 1e-8
+    assert errors[-1] < 0.01
+    assert errors[1] < errors[0] / 3 and errors[2] < errors[1] / 3  # O(h^2): about 4x per level
+
+
+def _cube_exact(count: int) -> np.ndarray:
+    vals = sorted(
+        math.pi**2 * (a * a + b * b + c * c) for a in range(4) for b in range(4) for c in range(4)
+    )
+    return np.array(vals[:count])
+
+
+def test_cube_neumann_spectrum_converges() -> None:
+    errors = []
+    for k in (4, 8):
+        verts, tets = kuhn_mesh(3, k=k)
+        evals, _ = tc.laplacian_eigs(verts, tets, k=10)
+        errors.append(float(np.abs(evals.numpy() - _cube_exact(10)).max() / _cube_exact(10).max()))
+    assert errors[1] < 0.06 and errors[1] < errors[0] / 3  # O(h^2)
+
+
+@pytest.mark.parametrize("kind", ["lumped", "full"])
+def test_sparse_path_matches_dense_and_is_m_orthonormal(kind: str) -> None:
+    verts, faces = load("spot.obj")  # 2930 vertices: the shift-invert Lanczos path
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=12, kind=kind)
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces, kind=kind))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
+    np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(evecs.numpy().T @ M @ evecs.numpy(), np.eye(12), atol=1e-8)
+    np.testing.assert_allclose(L @ evecs.numpy(), M @ evecs.numpy() * evals.numpy(), atol=1e-7)
+
+
+def test_disconnected_and_unreferenced_vertices() -> None:
+    a, b = _sphere(1), _sphere(2)
+    packed = tc.pack([a, (b[0] + 3.0, b[1])])
+    evals, _ = tc.laplacian_eigs(packed.verts, packed.simplices, k=4)
+    assert (evals[:2].abs() < 1e-8).all() and float(evals[2]) > 0.5  # one zero per component
+    verts, faces = _sphere(1)
+    extra = torch.cat([verts, torch.zeros(2, 3, dtype=verts.dtype)])
+    e1, v1 = tc.laplacian_eigs(extra, faces, k=6)
+    e0, _ = tc.laplacian_eigs(verts, faces, k=6)
+    torch.testing.assert_close(e1, e0)
+    assert (v1[-2:] == 0).all()
+
+
+def test_k_bounds() -> None:
+    verts, faces = _sphere(1)
+    V = verts.shape[0]
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=V)
+    assert evals.shape == (V,) and evecs.shape == (V, V)
+    with pytest.raises(
+        ValueError, match=rf"k must be at most the number of vertices \({V}\), got {V + 1}"
+    ):
+        tc.laplacian_eigs(verts, faces, k=V + 1)
+    with pytest.raises(ValueError, match=r"k must be a positive int, got 0"):
+        tc.laplacian_eigs(verts, faces, k=0)
+
+
+def _generic_mesh() -> tuple[torch.Tensor, torch.Tensor]:
+    verts, faces = kuhn_mesh(2, k=2, jitter=0.25, seed=4)
+    lift = 0.2 * torch.rand(
+        verts.shape[0], 1, dtype=verts.dtype, generator=torch.Generator().manual_seed(2)
+    )
+    return torch.cat([verts, lift], 1), faces
+
+
+def test_eigenvalue_gradients_are_exact() -> None:
+    verts, faces = _generic_mesh()
+    mesh = tc.SimplexMesh(faces)
+    v = verts.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: mesh.laplacian_eigs(x, 4).evals, (v,))
+    assert torch.autograd.gradcheck(lambda x: mesh.laplacian_eigs(x, 4, kind="full").evals, (v,))
+
+
+def test_eigenvector_gradients_with_the_full_basis() -> None:
+    # with k = V the perturbation formula has no truncation: gradcheck a sign-invariant function
+    verts, faces = _generic_mesh()
+    mesh = tc.SimplexMesh(faces)
+    V = verts.shape[0]
+    v = verts.clone().requires_grad_(True)
+    w = torch.linspace(0.5, 1.5, V, dtype=torch.float64)[:, None]
+    f = lambda x: (w * mesh.laplacian_eigs(x, V).evecs[:, 1:5] ** 2).sum(0)  # noqa: E731
+    assert torch.autograd.gradcheck(f, (v,))
+
+
+def test_hks_is_the_heat_kernel_diagonal() -> None:
+    verts, faces = _sphere(1)
+    V = verts.shape[0]
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=V)
+    L, M = dense(tc.cotan_laplacian(verts, faces)), dense(tc.mass_matrix(verts, faces))
+    times = torch.tensor([0.01, 0.1, 1.0], dtype=torch.float64)
+    hks = tc.heat_kernel_signature(evals, evecs, times)
+    for j, t in enumerate(times.tolist()):
+        kernel = scipy.linalg.expm(-t * np.linalg.solve(M, L)) @ np.linalg.inv(M)
+        np.testing.assert_allclose(hks[:, j].numpy(), np.diag(kernel), rtol=1e-8)
+
+
+def test_default_times_and_scale_invariance() -> None:
+    verts, faces = load("spot.obj")
+    e1, v1 = tc.laplacian_eigs(verts, faces, k=20)
+    e2, v2 = tc.laplacian_eigs(2.5 * verts, faces, k=20)
+    times = tc.functional.spectral.default_times(e1, 5)
+    assert math.isclose(float(times[0]), 4 * math.log(10) / float(e1[-1]), rel_tol=1e-12)
+    assert math.isclose(float(times[-1]), 4 * math.log(10) / float(e1[1]), rel_tol=1e-12)
+    m1, m2 = tc.mass_matrix(verts, faces).values(), tc.mass_matrix(2.5 * verts, faces).values()
+    h1 = tc.heat_kernel_signature(e1, v1, 8, mass=m1)
+    h2 = tc.heat_kernel_signature(e2, v2, 8, mass=m2)
+    torch.testing.assert_close(h1, h2, rtol=1e-6, atol=1e-9)
+    raw1, raw2 = tc.heat_kernel_signature(e1, v1, 8), tc.heat_kernel_signature(e2, v2, 8)
+    torch.testing.assert_close(raw2, raw1 / 2.5**2, rtol=1e-6, atol=1e-9)  # without mass: 1/area
+    w1 = tc.wave_kernel_signature(e1, v1, 8, mass=m1)
+    w2 = tc.wave_kernel_signature(e2, v2, 8, mass=m2)
+    torch.testing.assert_close(w1, w2, rtol=1e-6, atol=1e-9)
+
+
+def test_wks_is_a_partition_of_unity_in_the_mass_inner_product() -> None:
+    verts, faces = load("bunny.off")
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=30)
+    M = tc.mass_matrix(verts, faces).values()
+    wks = tc.wave_kernel_signature(evals, evecs, 10)
+    torch.testing.assert_close(M @ wks, torch.ones(10, dtype=torch.float64))
+    sharp = tc.wave_kernel_signature(evals, evecs, 10, sigma=0.01)
+    assert not torch.allclose(sharp, wks)
+    with pytest.raises(ValueError, match=r"sigma must be positive"):
+        tc.wave_kernel_signature(evals, evecs, 10, sigma=0.0)
+
+
+def test_spectral_features_module() -> None:
+    verts, faces = load("spot.obj")
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=16)
+    layer = tc.nn.SpectralFeatures(hks=6, wks=4)
+    mass = tc.mass_matrix(verts, faces).values()
+    out = layer(evals, evecs, mass)
+    assert out.shape == (verts.shape[0], 10)
+    torch.testing.assert_close(out[:, :6], tc.heat_kernel_signature(evals, evecs, 6, mass=mass))
+    torch.testing.assert_close(out[:, 6:], tc.wave_kernel_signature(evals, evecs, 4, mass=mass))
+    with pytest.raises(ValueError, match=r"mass must have shape \(2930,\)"):
+        layer(evals, evecs, mass[:5])
+    with pytest.raises(ValueError, match=r"not both 0"):
+        tc.nn.SpectralFeatures(hks=0, wks=0)
