@@ -23,6 +23,7 @@ from ._checks import (
 from .functional import _local, smoothing, spectral
 from .functional import _topology_numba as topo
 from .functional.edges import simplex_edge_order, squared_edge_lengths_unchecked
+from .functional.pattern import SparsityPattern
 from .functional.solve import spd_solve
 
 
@@ -47,6 +48,7 @@ class SimplexMesh:
             referenced one exist (they get zero rows).
 
     Attributes:
+        pattern: the ``SparsityPattern`` of L (and of the full mass matrix and ``M + t L``).
         simplices: (S, n + 1) int64. edges: (E, 2) int64, unique, ``edges[:, 0] < edges[:, 1]``,
         sorted lexicographically. pair_edges: (S, n(n+1)/2) int64, the edge of each local pair
         in ``simplex_edge_order(n)`` (E for a pair of repeated vertices). n, num_verts,
@@ -78,6 +80,9 @@ class SimplexMesh:
         self._row_ptr = torch.from_numpy(row_ptr)
         self._indices = torch.from_numpy(indices).to(dev)
         self._positions = _matrix_positions(edges, edge_ptr, lower_ptr, lower_edge, row_ptr, dev)
+        self.pattern = SparsityPattern(
+            self.num_verts, self._row_ptr, self._indices, self._positions[2]
+        )
 
     @property
     def device(self) -> torch.device:

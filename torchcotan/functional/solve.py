@@ -15,27 +15,33 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
+from .pattern import SparsityPattern
+
 if TYPE_CHECKING:
     from ..simplex_mesh import SimplexMesh
 
 
+def as_pattern(where: SimplexMesh | SparsityPattern) -> SparsityPattern:
+    return where if isinstance(where, SparsityPattern) else where.pattern
+
+
 class CholeskyFactor:
-    """A sparse Cholesky factorisation of one SPD matrix on a ``SimplexMesh``'s pattern.
+    """A sparse Cholesky factorisation of one SPD matrix on a ``SparsityPattern``.
 
     Solves run on the CPU (cholespy/CHOLMOD) in the values' precision, float32 or float64;
     tensors on other devices are moved there and back. ``matches(values)`` tells whether this
     factor is of exactly these values, which is what makes reuse across calls safe.
     """
 
-    def __init__(self, mesh: SimplexMesh, values: Tensor) -> None:
+    def __init__(self, pattern: SparsityPattern, values: Tensor) -> None:
         import cholespy
 
-        if values.shape != (mesh.nnz,):
-            raise ValueError(f"values must have shape ({mesh.nnz},), got {tuple(values.shape)}")
+        if values.shape != (pattern.nnz,):
+            raise ValueError(f"values must have shape ({pattern.nnz},), got {tuple(values.shape)}")
         self.values = values.detach().clone()
         vals = self.values.cpu()
-        diag = vals[mesh._positions[2].cpu()]
-        if mesh.num_verts and not bool((diag > 0).all()):
+        diag = vals[pattern.diag_pos.cpu()]
+        if pattern.num_verts and not bool((diag > 0).all()):
             bad = int((diag <= 0).nonzero()[0])
             raise ValueError(
                 "the matrix must be symmetric positive definite, got a non-positive diagonal "
@@ -48,9 +54,9 @@ class CholeskyFactor:
         if vals.dtype not in solver_type:
             raise TypeError(f"sparse solves take float32 or float64 values, got {vals.dtype}")
         self._solver = solver_type[vals.dtype](
-            mesh.num_verts,
-            mesh._row_ptr.numpy().astype(np.int32),
-            mesh._indices[1].cpu().numpy().astype(np.int32),
+            pattern.num_verts,
+            pattern.row_ptr.numpy().astype(np.int32),
+            pattern.indices[1].cpu().numpy().astype(np.int32),
             vals.numpy(),
             cholespy.MatrixType.CSR,
         )
@@ -73,26 +79,28 @@ class CholeskyFactor:
         return x.to(B.device)
 
 
-def cached_factor(mesh: SimplexMesh, values: Tensor, slot: str = "default") -> CholeskyFactor:
-    """The factor of ``values``, reused while the values are unchanged (one per mesh, slot, dtype)."""
-    cache: dict[Any, CholeskyFactor] = mesh.__dict__.setdefault("_factor_cache", {})
+def cached_factor(
+    where: SimplexMesh | SparsityPattern, values: Tensor, slot: str = "default"
+) -> CholeskyFactor:
+    """The factor of ``values``, reused while they are unchanged (one per pattern, slot, dtype)."""
+    pattern = as_pattern(where)
     key = (slot, values.dtype, values.device)
-    factor = cache.get(key)
+    factor = pattern.factors.get(key)
     if factor is None or not factor.matches(values):
-        factor = CholeskyFactor(mesh, values)
-        cache[key] = factor
+        factor = CholeskyFactor(pattern, values)
+        pattern.factors[key] = factor
     return factor
 
 
 class _SPDSolve(torch.autograd.Function):
     @staticmethod
     def forward(
-        ctx: FunctionCtx, values: Tensor, B: Tensor, mesh: SimplexMesh, slot: str
+        ctx: FunctionCtx, values: Tensor, B: Tensor, pattern: SparsityPattern, slot: str
     ) -> Tensor:
-        factor = cached_factor(mesh, values, slot)
+        factor = cached_factor(pattern, values, slot)
         X = factor.solve(B).to(B.dtype)
         ctx.save_for_backward(X)
-        ctx.factor, ctx.mesh = factor, mesh  # type: ignore[attr-defined]
+        ctx.factor, ctx.pattern = factor, pattern  # type: ignore[attr-defined]
         return X
 
     @staticmethod
@@ -102,13 +110,15 @@ class _SPDSolve(torch.autograd.Function):
         Bbar = ctx.factor.solve(Xbar).to(Xbar.dtype)
         gvals = None
         if ctx.needs_input_grad[0]:
-            rows, cols = ctx.mesh._indices
+            rows, cols = ctx.pattern.indices
             b2, x2 = (Bbar, X) if Bbar.ndim == 2 else (Bbar[:, None], X[:, None])
             gvals = -(b2.index_select(0, rows) * x2.index_select(0, cols)).sum(-1)
         return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None
 
 
-def spd_solve(mesh: SimplexMesh, values: Tensor, B: Tensor, slot: str = "default") -> Tensor:
+def spd_solve(
+    where: SimplexMesh | SparsityPattern, values: Tensor, B: Tensor, slot: str = "default"
+) -> Tensor:
     """Solve A X = B for the SPD matrix A with ``values`` (nnz,) on ``mesh``'s pattern of L.
 
     Differentiable with respect to ``values`` and ``B``; the factorisation is cached on the mesh
@@ -116,7 +126,8 @@ def spd_solve(mesh: SimplexMesh, values: Tensor, B: Tensor, slot: str = "default
     backward pass.
 
     Args:
-        mesh: the connectivity; ``values`` are in the order of ``mesh.cotan_laplacian(...)``'s.
+        where: a ``SimplexMesh`` or its ``SparsityPattern``; ``values`` are in the order of
+            ``mesh.cotan_laplacian(...).values()``.
         values: (nnz,) matrix values, e.g. ``mass + t * L`` on the pattern.
         B: (V,) or (V, C) right-hand sides.
 
@@ -125,8 +136,8 @@ def spd_solve(mesh: SimplexMesh, values: Tensor, B: Tensor, slot: str = "default
     """
     if not isinstance(B, Tensor) or not B.is_floating_point():
         raise TypeError(f"B must be a floating tensor, got {type(B).__name__}")
-    if B.ndim not in (1, 2) or B.shape[0] != mesh.num_verts:
-        raise ValueError(
-            f"B must have shape ({mesh.num_verts},) or ({mesh.num_verts}, C), got {tuple(B.shape)}"
-        )
-    return _SPDSolve.apply(values, B, mesh, slot)
+    pattern = as_pattern(where)
+    V = pattern.num_verts
+    if B.ndim not in (1, 2) or B.shape[0] != V:
+        raise ValueError(f"B must have shape ({V},) or ({V}, C), got {tuple(B.shape)}")
+    return _SPDSolve.apply(values, B, pattern, slot)

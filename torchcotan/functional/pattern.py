@@ -1,0 +1,47 @@
+"""The sparsity pattern shared by L, the full mass matrix and ``M + t L``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+
+@dataclass(eq=False)
+class SparsityPattern:
+    """The coalesced pattern of L: both directions of every edge plus the diagonal, row-major.
+
+    Attributes:
+        num_verts: V.
+        row_ptr: (V + 1,) int64 CSR row pointers, on the CPU.
+        indices: (2, nnz) int64 COO (row, column) indices, sorted row-major, on the device.
+        diag_pos: (V,) int64 position of each diagonal entry among the nnz values.
+        factors: sparse Cholesky factorisations cached by ``solve.cached_factor``; not pickled.
+    """
+
+    num_verts: int
+    row_ptr: Tensor
+    indices: Tensor
+    diag_pos: Tensor
+    factors: dict[Any, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def nnz(self) -> int:
+        return int(self.indices.shape[1])
+
+    @property
+    def device(self) -> torch.device:
+        return self.indices.device
+
+    def to(self, device: torch.device | str) -> SparsityPattern:
+        """The same pattern with its index tensors on ``device`` (factorisations are not moved)."""
+        return SparsityPattern(
+            self.num_verts, self.row_ptr, self.indices.to(device), self.diag_pos.to(device)
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["factors"] = {}  # solver handles are process-local
+        return state
