@@ -23,6 +23,7 @@ from .functional import (
     squared_edge_lengths,
     wave_kernel_signature,
 )
+from .operators import Operators, compute_operators
 from .packing import PackedMeshes, pack
 from .simplex_mesh import SimplexMesh
 
@@ -30,10 +31,12 @@ __version__ = "0.1.0"
 
 __all__ = [
     "Eigenpairs",
+    "Operators",
     "PackedMeshes",
     "SimplexMesh",
     "__version__",
     "apply_laplacian",
+    "compute_operators",
     "cotan_laplacian",
     "cotan_laplacian_intrinsic",
     "cotan_weights",

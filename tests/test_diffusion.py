@@ -1,0 +1,149 @@
+"""Operators, their cache, and learned diffusion (spectral and implicit), on surfaces and tets."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+from conftest import dense, kuhn_mesh, load
+
+import torchcotan as tc
+from torchcotan.functional.diffusion import implicit_diffusion, spectral_diffusion
+
+
+def _ops(
+    name: str = "octopus-low.mesh", k: int = 30
+) -> tuple[torch.Tensor, torch.Tensor, tc.Operators]:
+    verts, simplices = load(name)
+    return verts, simplices, tc.compute_operators(verts, simplices, k=k)
+
+
+def test_operators_content() -> None:
+    verts, tets, ops = _ops()
+    np.testing.assert_array_equal(dense(ops.L), dense(tc.cotan_laplacian(verts, tets)))
+    torch.testing.assert_close(ops.mass, tc.mass_matrix(verts, tets).values())
+    evals, evecs = tc.laplacian_eigs(verts, tets, k=30)
+    torch.testing.assert_close(ops.evals, evals)
+    assert ops.num_verts == verts.shape[0] and ops.evecs.shape == (verts.shape[0], 30)
+    assert not ops.evecs.requires_grad
+
+
+def test_cache_roundtrip_and_key(tmp_path: Path) -> None:
+    verts, tets = load("octopus-low.mesh")
+    a = tc.compute_operators(verts, tets, k=10, cache_dir=tmp_path)
+    files = list(tmp_path.glob("*.pt"))
+    assert len(files) == 1 and not list(tmp_path.glob(".tmp-*"))
+    b = tc.compute_operators(verts, tets, k=10, cache_dir=tmp_path)  # read back
+    for name in ("mass", "L_values", "evals", "evecs"):
+        assert torch.equal(getattr(a, name), getattr(b, name))
+    assert torch.equal(a.pattern.indices, b.pattern.indices)
+    tc.compute_operators(verts, tets, k=11, cache_dir=tmp_path)  # another parameter, another key
+    moved = verts.clone()
+    moved[0, 0] += 1e-6
+    tc.compute_operators(moved, tets, k=10, cache_dir=tmp_path)  # other content, another key
+    assert len(list(tmp_path.glob("*.pt"))) == 3
+
+
+def test_corrupt_cache_raises(tmp_path: Path) -> None:
+    verts, tets = load("octopus-low.mesh")
+    tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+    (path,) = tmp_path.glob("*.pt")
+    path.write_bytes(b"not a tensor file")
+    with pytest.raises(
+        ValueError, match=r"cannot read the operator cache file .*\(delete it to recompute\)"
+    ):
+        tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+
+
+def test_operators_pickle_and_move() -> None:
+    _, _, ops = _ops()
+    again = pickle.loads(pickle.dumps(ops))
+    assert torch.equal(again.evecs, ops.evecs) and torch.equal(
+        again.pattern.indices, ops.pattern.indices
+    )
+    f32 = ops.to(dtype=torch.float32)
+    assert f32.evecs.dtype == torch.float32 and f32.pattern.indices.dtype == torch.int64
+
+
+def test_spectral_diffusion_with_full_basis_is_the_heat_flow() -> None:
+    verts, faces = kuhn_mesh(2, k=4, jitter=0.2)
+    V = verts.shape[0]
+    ops = tc.compute_operators(verts, faces, k=V)
+    x = torch.randn(V, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    t = torch.tensor([0.001, 0.01, 0.1], dtype=torch.float64)
+    y = spectral_diffusion(x, t, ops)
+    L, M = dense(ops.L), np.diag(ops.mass.numpy())
+    for c in range(3):
+        ref = scipy.linalg.expm(-t[c].item() * np.linalg.solve(M, L)) @ x[:, c].numpy()
+        np.testing.assert_allclose(y[:, c].numpy(), ref, rtol=1e-8, atol=1e-10)
+
+
+def test_implicit_diffusion_is_backward_euler() -> None:
+    verts, tets, ops = _ops()
+    x = torch.randn(
+        verts.shape[0], 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
+    )
+    t = torch.tensor([1e-3, 1e-2], dtype=torch.float64)
+    y = implicit_diffusion(x, t, ops)
+    L, M = dense(ops.L), np.diag(ops.mass.numpy())
+    for c in range(2):
+        ref = np.linalg.solve(M + t[c].item() * L, M @ x[:, c].numpy())
+        np.testing.assert_allclose(y[:, c].numpy(), ref, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["spot.obj", "octopus-low.mesh"])
+def test_spectral_and_implicit_agree_on_resolved_fields(name: str) -> None:
+    verts, simplices, ops = _ops(name, k=40)
+    x = ops.evecs[:, :6] @ torch.randn(
+        6, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(2)
+    )
+    t = 1e-3 / float(ops.evals[5]) * torch.ones(4, dtype=torch.float64)  # t lambda <= 1e-3
+    spectral = spectral_diffusion(x, t, ops)
+    implicit = implicit_diffusion(x, t, ops)
+    # exp(-t lambda) and 1 / (1 + t lambda) differ by O((t lambda)^2) on these modes
+    assert float((spectral - implicit).abs().max()) <= 1e-5 * float(x.abs().max())
+    assert float((spectral - x).abs().max()) > 1e-5 * float(x.abs().max())  # and something happened
+
+
+@pytest.mark.parametrize("method", ["spectral", "implicit"])
+def test_learned_diffusion_gradients(method: str) -> None:
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.2)
+    ops = tc.compute_operators(verts, faces, k=8)
+    layer = tc.nn.LearnedDiffusion(3, method=method, init_time=0.01).double()
+    x = torch.randn(verts.shape[0], 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(
+        lambda a, lt: _with_time(layer, lt)(a, ops),
+        (x, layer.log_time.detach().clone().requires_grad_(True)),
+    )
+    batch = torch.stack([x.detach(), 2 * x.detach()])
+    torch.testing.assert_close(layer(batch, ops)[1], layer(2 * x.detach(), ops))
+
+
+def _with_time(layer: tc.nn.LearnedDiffusion, log_time: torch.Tensor):  # type: ignore[no-untyped-def]
+    def run(x: torch.Tensor, ops: tc.Operators) -> torch.Tensor:
+        from torchcotan.functional.diffusion import diffuse
+
+        return diffuse(x, log_time.exp(), ops, layer.method)
+
+    return run
+
+
+def test_learned_diffusion_packed_batches_and_times() -> None:
+    a = _ops("octopus-low.mesh", k=10)
+    b = _ops("spot.obj", k=10)
+    layer = tc.nn.LearnedDiffusion(2, init_time=1e-3).double()
+    xa = torch.randn(a[0].shape[0], 2, dtype=torch.float64)
+    xb = torch.randn(b[0].shape[0], 2, dtype=torch.float64)
+    packed = layer(torch.cat([xa, xb]), [a[2], b[2]])
+    torch.testing.assert_close(packed, torch.cat([layer(xa, a[2]), layer(xb, b[2])]))
+    torch.testing.assert_close(layer.time, torch.full((2,), 1e-3, dtype=torch.float64))
+    with pytest.raises(ValueError, match=r"packed x must have shape"):
+        layer(xa, [a[2], b[2]])
+    with pytest.raises(ValueError, match=r"x must have 2 channels"):
+        layer(torch.randn(5, 3), a[2])
+    with pytest.raises(ValueError, match=r"method must be one of"):
+        tc.nn.LearnedDiffusion(2, method="dense")

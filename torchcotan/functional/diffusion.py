@@ -1,0 +1,68 @@
+"""Heat diffusion of per-vertex features: spectral (an eigenbasis) and implicit (sparse Cholesky)."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+from torch import Tensor
+
+from .solve import spd_solve
+
+if TYPE_CHECKING:
+    from ..operators import Operators
+
+_METHODS = ("spectral", "implicit")
+
+
+def _check(x: Tensor, t: Tensor, ops: Operators) -> None:
+    if x.ndim not in (2, 3) or x.shape[-2] != ops.num_verts:
+        raise ValueError(
+            f"x must have shape ({ops.num_verts}, C) or (B, {ops.num_verts}, C), got {tuple(x.shape)}"
+        )
+    if t.ndim != 1 or t.shape[0] != x.shape[-1]:
+        raise ValueError(
+            f"t must have shape ({x.shape[-1]},), one time per channel, got {tuple(t.shape)}"
+        )
+
+
+def spectral_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
+    """``Phi exp(-Lambda t_c) Phi^T M x_c`` per channel c: heat flow for time t_c, truncated to
+    the k eigenpairs of ``ops``.
+
+    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
+    """
+    _check(x, t, ops)
+    evecs = ops.evecs.to(x.dtype)
+    coefs = evecs.T @ (ops.mass.to(x.dtype)[:, None] * x)  # (..., k, C)
+    decay = torch.exp(-ops.evals.to(x.dtype)[:, None] * t[None, :])
+    return evecs @ (decay * coefs)
+
+
+def implicit_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
+    """``(M + t_c L)^{-1} M x_c`` per channel c: one backward-Euler step of heat flow for time t_c,
+    by sparse Cholesky (a factorisation per distinct t_c, cached while t_c is unchanged).
+
+    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
+    """
+    _check(x, t, ops)
+    mass = ops.mass.to(x.dtype)
+    m_on_pattern = torch.zeros_like(ops.L_values, dtype=x.dtype).index_add(
+        0, ops.pattern.diag_pos, mass
+    )
+    L = ops.L_values.to(x.dtype)
+    rhs = mass[:, None] * x
+    flat = rhs if x.ndim == 2 else rhs.transpose(0, 1)  # (V, [B,] C)
+    out = []
+    for c in range(x.shape[-1]):
+        values = m_on_pattern + t[c] * L
+        out.append(spd_solve(ops.pattern, values, flat[..., c], slot=f"diffusion-{c}"))
+    y = torch.stack(out, dim=-1)
+    return y if x.ndim == 2 else y.transpose(0, 1)
+
+
+def diffuse(x: Tensor, t: Tensor, ops: Operators, method: str = "spectral") -> Tensor:
+    """Diffuse each channel of x for its own time t_c; ``method`` is "spectral" or "implicit"."""
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    return spectral_diffusion(x, t, ops) if method == "spectral" else implicit_diffusion(x, t, ops)
