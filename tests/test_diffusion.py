@@ -26,7 +26,7 @@ def test_operators_content() -> None:
     verts, tets, ops = _ops()
     np.testing.assert_array_equal(dense(ops.L), dense(tc.cotan_laplacian(verts, tets)))
     torch.testing.assert_close(ops.mass, tc.mass_matrix(verts, tets).values())
-    evals, evecs = tc.laplacian_eigs(verts, tets, k=30)
+    evals, _evecs = tc.laplacian_eigs(verts, tets, k=30)
     torch.testing.assert_close(ops.evals, evals)
     assert ops.num_verts == verts.shape[0] and ops.evecs.shape == (verts.shape[0], 30)
     assert not ops.evecs.requires_grad
@@ -83,7 +83,7 @@ def test_spectral_diffusion_with_full_basis_is_the_heat_flow() -> None:
 
 
 def test_implicit_diffusion_is_backward_euler() -> None:
-    verts, tets, ops = _ops()
+    verts, _tets, ops = _ops()
     x = torch.randn(
         verts.shape[0], 2, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
     )
@@ -97,7 +97,7 @@ def test_implicit_diffusion_is_backward_euler() -> None:
 
 @pytest.mark.parametrize("name", ["spot.obj", "octopus-low.mesh"])
 def test_spectral_and_implicit_agree_on_resolved_fields(name: str) -> None:
-    verts, simplices, ops = _ops(name, k=40)
+    _verts, _simplices, ops = _ops(name, k=40)
     x = ops.evecs[:, :6] @ torch.randn(
         6, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(2)
     )
