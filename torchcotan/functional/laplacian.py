@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .._checks import _describe, check_mass_kind
 from ..simplex_mesh import SimplexMesh
+from . import regularizers
 from .spectral import Eigenpairs
 
 
@@ -185,3 +186,21 @@ def laplacian_eigs(
         ``Eigenpairs(evals (k,) ascending, evecs (V, k))`` with ``evecs.T @ M @ evecs = I``.
     """
     return _mesh(verts, simplices, None).laplacian_eigs(verts, k, kind, degenerate_gap)
+
+
+def laplacian_smoothing_loss(
+    verts: Tensor,
+    simplices: Tensor,
+    method: str = "uniform",
+    grad_through_laplacian: bool = False,
+    vert_to_mesh: Tensor | None = None,
+) -> Tensor:
+    """PyTorch3D-style Laplacian smoothing loss ("uniform", "cot", "cotcurv") for any n.
+
+    See ``torchcotan.functional.regularizers.laplacian_smoothing_loss`` for the definitions;
+    ``grad_through_laplacian=False`` (default, as PyTorch3D) keeps the operator constant.
+    """
+    mesh = _mesh(verts, simplices, None)
+    return regularizers.laplacian_smoothing_loss(
+        mesh, verts, method, grad_through_laplacian, vert_to_mesh
+    )
