@@ -96,3 +96,42 @@ def test_pack_is_block_diagonal(backend: str) -> None:
     assert (
         packed.mesh().num_edges == tc.SimplexMesh(a[1]).num_edges + tc.SimplexMesh(b[1]).num_edges
     )
+
+
+def test_torch_topology_matches_numba() -> None:
+    from torchcotan.simplex_mesh import _edges_with_torch
+
+    for name in ("spot.obj", "octopus-low.mesh"):
+        _, simplices = load(name)
+        bad = simplices[:1].clone()
+        bad[0, 1] = bad[0, 0]  # with a repeated vertex too
+        simplices = torch.cat([simplices, bad])
+        mesh = tc.SimplexMesh(simplices)
+        order = tc.simplex_edge_order(mesh.n).numpy()
+        edges, pair_edge, edge_ptr = _edges_with_torch(
+            simplices, order[:, 0].copy(), order[:, 1].copy(), mesh.num_verts
+        )
+        assert np.array_equal(edges, mesh.edges.numpy())
+        assert np.array_equal(pair_edge, mesh.pair_edges.numpy())
+        assert np.array_equal(edge_ptr, mesh._edge_ptr.numpy())
+
+
+def _child(queue) -> None:  # type: ignore[no-untyped-def]
+    torch.set_num_threads(1)  # as DataLoader workers do: torch's own OpenMP is not fork safe
+    verts, faces = load("spot.obj")
+    queue.put(tc.cotan_laplacian(verts, faces).values().numpy())
+
+
+def test_forked_child_after_parent_used_numba() -> None:
+    import multiprocessing as mp
+
+    verts, faces = load("spot.obj")
+    parent = tc.cotan_laplacian(verts, faces).values()  # the parent's numba thread pool is up
+    ctx = mp.get_context("fork")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_child, args=(queue,))
+    proc.start()
+    child = queue.get(timeout=120)
+    proc.join(timeout=60)
+    assert proc.exitcode == 0  # numba would have terminated it; the torch kernels ran instead
+    np.testing.assert_allclose(child, parent.numpy(), rtol=1e-12, atol=1e-12)

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import contextlib
+import os
 from collections.abc import Iterator
 
 import torch
 
 _BACKENDS = ("auto", "numba", "torch")
 _state = {"name": "auto"}
+_parallel_pid: list[int | None] = [None]  # the process whose numba thread pool we started
 
 
 def get_backend() -> str:
@@ -35,6 +37,19 @@ def use_backend(name: str) -> Iterator[None]:
         _state["name"] = previous
 
 
+def numba_parallel_ok() -> bool:
+    """Whether this process may launch numba's parallel kernels.
+
+    A process forked after its parent started numba's thread pool (a DataLoader worker, say)
+    must not: GNU OpenMP is not fork safe and numba terminates such a child. There torchcotan
+    runs the torch kernels instead, which give the same results.
+    """
+    pid = os.getpid()
+    if _parallel_pid[0] is None:
+        _parallel_pid[0] = pid
+    return _parallel_pid[0] == pid
+
+
 def uses_numba(t: torch.Tensor) -> bool:
     name = _state["name"]
     if name == "torch":
@@ -44,4 +59,11 @@ def uses_numba(t: torch.Tensor) -> bool:
         raise ValueError(
             f"the numba backend takes CPU float32/float64 tensors, got {t.dtype} on {t.device}"
         )
+    if ok and not numba_parallel_ok():
+        if name == "numba":
+            raise ValueError(
+                "the numba backend cannot run in a process forked after its parent used it "
+                "(GNU OpenMP is not fork safe); use the 'auto' or 'torch' backend here"
+            )
+        return False
     return ok

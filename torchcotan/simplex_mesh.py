@@ -65,9 +65,12 @@ class SimplexMesh:
         )
         self.num_simplices: int = S
         pa, pb = (np.ascontiguousarray(c) for c in simplex_edge_order(self.n).numpy().T)
-        edges, pair_edge, edge_ptr = topo.build_edges(
-            cpu.numpy(), pa, pb, self.num_verts, numba.get_num_threads()
-        )
+        if _backend.numba_parallel_ok():
+            edges, pair_edge, edge_ptr = topo.build_edges(
+                cpu.numpy(), pa, pb, self.num_verts, numba.get_num_threads()
+            )
+        else:
+            edges, pair_edge, edge_ptr = _edges_with_torch(cpu, pa, pb, self.num_verts)
         lower_ptr, lower_edge, row_ptr, indices = topo.build_rows(edges, edge_ptr, self.num_verts)
         dev = simp.device
         self.simplices: Tensor = simp
@@ -303,6 +306,23 @@ class SimplexMesh:
         return torch.sparse_coo_tensor(
             ind, diag.reshape(-1), (B, V, V), is_coalesced=True, check_invariants=False
         )
+
+
+def _edges_with_torch(
+    simplices: Tensor, pa: np.ndarray, pb: np.ndarray, V: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``topo.build_edges`` by sorting (torch.unique), for processes that cannot use numba's
+    thread pool; the same edges, order and pair map."""
+    a, b = simplices[:, torch.from_numpy(pa)], simplices[:, torch.from_numpy(pb)]
+    lo, hi = torch.minimum(a, b), torch.maximum(a, b)
+    key = torch.where(lo == hi, V * V, lo * V + hi)  # a repeated vertex sorts last and is dropped
+    uniq, inverse = torch.unique(key.reshape(-1), sorted=True, return_inverse=True)
+    uniq = uniq[uniq < V * V]
+    edges = torch.stack([uniq // V, uniq % V], dim=1) if V else uniq.new_zeros((0, 2))
+    counts = torch.bincount(edges[:, 0], minlength=V)
+    edge_ptr = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+    pair_edge = inverse.reshape(a.shape)
+    return edges.numpy(), np.ascontiguousarray(pair_edge.numpy()), edge_ptr.numpy()
 
 
 def _matrix_positions(
