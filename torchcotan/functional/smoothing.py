@@ -26,7 +26,7 @@ def shifted_values(
     if kind == "full":
         return values + mesh.mass_matrix(verts, "full").values()
     diag = mesh.mass_matrix(verts, "lumped").values()
-    return values.index_add(0, mesh._positions[2], diag)
+    return values.index_add(0, mesh.pattern.diag_pos, diag)
 
 
 def solve_shifted(
@@ -84,7 +84,7 @@ def default_step(mesh: SimplexMesh, verts: Tensor, method: str) -> Tensor:
         if method == "implicit":
             e = mesh.edges
             return (verts[e[:, 0]] - verts[e[:, 1]]).pow(2).sum(-1).mean()
-        L = mesh.cotan_laplacian(verts).values()[mesh._positions[2]]
+        L = mesh.cotan_laplacian(verts).values()[mesh.pattern.diag_pos]
         M = mesh.mass_matrix(verts).values()
         ratio = torch.where(M > 0, L / M.clamp_min(torch.finfo(M.dtype).tiny), 0.0)
         return 0.5 / ratio.max().clamp_min(torch.finfo(M.dtype).tiny)
@@ -158,7 +158,7 @@ def _mass_inverse_laplacian(mesh: SimplexMesh, verts: Tensor, x: Tensor) -> Tens
 
 
 def _normalised_laplacian(mesh: SimplexMesh, verts: Tensor, x: Tensor) -> Tensor:
-    D = mesh.cotan_laplacian(verts).values()[mesh._positions[2]]
+    D = mesh.cotan_laplacian(verts).values()[mesh.pattern.diag_pos]
     LX = mesh.apply_laplacian(verts, x)
     safe = D.abs() > torch.finfo(D.dtype).tiny
     return torch.where(safe[:, None], LX / torch.where(safe, D, 1.0)[:, None], 0.0)
@@ -173,17 +173,17 @@ def _implicit_step(
     if mask is None:
         return spd_solve(mesh, values, rhs, slot="smoothing")
     # Dirichlet: pinned rows and columns become identity, their known values move to the right
-    rows, cols = mesh._indices
+    rows, cols = mesh.pattern.indices
     fixed = mask.to(values.dtype)
     rhs = rhs - _matvec(mesh, values * fixed[cols] * (1 - fixed[rows]), x * fixed[:, None])
     keep = (1 - fixed[rows]) * (1 - fixed[cols])
     values = values * keep
-    values = values.index_add(0, mesh._positions[2], fixed)
+    values = values.index_add(0, mesh.pattern.diag_pos, fixed)
     rhs = torch.where(mask[:, None], x, rhs)
     return spd_solve(mesh, values, rhs, slot="smoothing-pinned")
 
 
 def _matvec(mesh: SimplexMesh, values: Tensor, x: Tensor) -> Tensor:
     """A x for pattern values (nnz,), differentiable in both (a gather-scatter, O(nnz C))."""
-    rows, cols = mesh._indices
+    rows, cols = mesh.pattern.indices
     return torch.zeros_like(x).index_add(0, rows, values[:, None] * x.index_select(0, cols))

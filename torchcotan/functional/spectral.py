@@ -32,7 +32,7 @@ def _pattern_scipy(mesh: SimplexMesh, values: np.ndarray) -> Any:
 
     V = mesh.num_verts
     return sp.csr_matrix(
-        (values, mesh._indices[1].cpu().numpy(), mesh._row_ptr.numpy()), shape=(V, V)
+        (values, mesh.pattern.indices[1].cpu().numpy(), mesh.pattern.row_ptr.numpy()), shape=(V, V)
     )
 
 
@@ -81,7 +81,7 @@ class _Eigs(torch.autograd.Function):
     ) -> tuple[Tensor, Tensor]:
         L = Lvals.detach().cpu().double().numpy()
         M = Mvals.detach().cpu().double().numpy()
-        diag = M[mesh._positions[2].cpu().numpy()]
+        diag = M[mesh.pattern.diag_pos.cpu().numpy()]
         keep = diag > 0
         if int(keep.sum()) < k:
             raise ValueError(
@@ -102,7 +102,7 @@ class _Eigs(torch.autograd.Function):
         ctx: Any, gev: Tensor | None, gvec: Tensor | None
     ) -> tuple[Tensor | None, Tensor | None, None, None, None]:
         ev, vec = ctx.saved_tensors
-        rows, cols = ctx.mesh._indices
+        rows, cols = ctx.mesh.pattern.indices
         k = ev.shape[0]
         # inner (k x k) weights: dL -> sum_lk W_lk phi_l^T dL phi_k, dM -> sum_lk Z_lk phi_l^T dM phi_k
         W = torch.zeros(k, k, dtype=ev.dtype, device=ev.device)
@@ -142,9 +142,9 @@ def laplacian_eigs(
         Mvals = mesh.mass_matrix(verts, "full").values()
     else:
         Mvals = torch.zeros_like(Lvals).index_add(
-            0, mesh._positions[2], mesh.mass_matrix(verts).values()
+            0, mesh.pattern.diag_pos, mesh.mass_matrix(verts).values()
         )
-    scale = float(Lvals.detach()[mesh._positions[2]].abs().max()) if Lvals.numel() else 1.0
+    scale = float(Lvals.detach()[mesh.pattern.diag_pos].abs().max()) if Lvals.numel() else 1.0
     evals, evecs = _Eigs.apply(Lvals, Mvals, mesh, k, degenerate_gap * max(scale, 1e-300))
     return Eigenpairs(evals, evecs)
 
