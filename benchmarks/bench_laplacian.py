@@ -15,7 +15,6 @@ memory; 4D and 5D >= 1M simplices per second values-only.
 from __future__ import annotations
 
 import argparse
-import itertools
 import json
 import math
 import multiprocessing as mp
@@ -29,6 +28,7 @@ import numpy as np
 import torch
 
 import torchcotan as tc
+from torchcotan import meshes
 
 
 def best_time(fn: Callable[[], Any], repeat: int) -> float:
@@ -49,21 +49,8 @@ def icosphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def kuhn_grid(k: int, n: int = 3) -> tuple[np.ndarray, np.ndarray]:
-    grid = np.stack(np.meshgrid(*[np.arange(k + 1)] * n, indexing="ij"), -1).reshape(-1, n)
-    index = np.arange((k + 1) ** n).reshape((k + 1,) * n)
-    cubes = np.stack(np.meshgrid(*[np.arange(k)] * n, indexing="ij"), -1).reshape(-1, n)
-    blocks = []
-    for perm in itertools.permutations(range(n)):
-        cur = cubes.copy()
-        chain = [index[tuple(cur.T)]]
-        for ax in perm:
-            cur = cur.copy()
-            cur[:, ax] += 1
-            chain.append(index[tuple(cur.T)])
-        blocks.append(np.stack(chain, 1))
-    rng = np.random.default_rng(0)
-    verts = (grid + rng.uniform(-0.1, 0.1, grid.shape)) / k
-    return verts, np.concatenate(blocks).astype(np.int64)
+    verts, simplices = meshes.kuhn_grid(n, k, jitter=0.2)
+    return verts.numpy(), simplices.numpy()
 
 
 def delaunay(n: int, target: int) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,7 @@ import torch
 
 import torchcotan as tc
 from torchcotan.io import load_mesh
+from torchcotan.meshes import kuhn_grid
 
 DATA = Path(__file__).parent / "data"
 
@@ -38,25 +39,7 @@ def kuhn_mesh(
     n: int, k: int = 2, jitter: float = 0.0, seed: int = 0, dtype: torch.dtype = torch.float64
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """[0, 1]^n cut into k^n cubes, each into the n! Kuhn simplices; interior vertices jittered."""
-    axes = [np.arange(k + 1)] * n
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, n)
-    index = np.arange((k + 1) ** n).reshape((k + 1,) * n)
-    cubes = np.stack(np.meshgrid(*[np.arange(k)] * n, indexing="ij"), -1).reshape(-1, n)
-    simplices = []
-    for perm in itertools.permutations(range(n)):
-        cur = cubes.copy()
-        chain = [index[tuple(cur.T)]]
-        for ax in perm:
-            cur = cur.copy()
-            cur[:, ax] += 1
-            chain.append(index[tuple(cur.T)])
-        simplices.append(np.stack(chain, 1))
-    verts = grid.astype(np.float64) / k
-    if jitter:
-        rng = np.random.default_rng(seed)
-        interior = np.all((grid > 0) & (grid < k), axis=1)
-        verts[interior] += rng.uniform(-jitter, jitter, size=(interior.sum(), n)) / k
-    return torch.tensor(verts, dtype=dtype), torch.from_numpy(np.concatenate(simplices))
+    return kuhn_grid(n, k, jitter, seed, dtype)
 
 
 def random_simplices(
