@@ -119,6 +119,11 @@ def test_learned_diffusion_gradients(method: str) -> None:
         lambda a, lt: _with_time(layer, lt)(a, ops),
         (x, layer.log_time.detach().clone().requires_grad_(True)),
     )
+    # distinct times: one factorisation per channel
+    spread = (
+        layer.log_time.detach() + torch.tensor([0.0, 0.7, -0.4], dtype=torch.float64)
+    ).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a, lt: _with_time(layer, lt)(a, ops), (x, spread))
     batch = torch.stack([x.detach(), 2 * x.detach()])
     torch.testing.assert_close(layer(batch, ops)[1], layer(2 * x.detach(), ops))
 

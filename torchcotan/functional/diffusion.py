@@ -41,7 +41,11 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
 
 def implicit_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
     """``(M + t_c L)^{-1} M x_c`` per channel c: one backward-Euler step of heat flow for time t_c,
-    by sparse Cholesky (a factorisation per distinct t_c, cached while t_c is unchanged).
+    by sparse Cholesky.
+
+    Channels with equal times share one factorisation and one multi-right-hand-side solve (at
+    initialisation all times are equal); each distinct time costs one factorisation, cached on
+    ``ops.pattern`` while it is unchanged and reused by the backward pass.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
     """
@@ -52,13 +56,23 @@ def implicit_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
     )
     L = ops.L_values.to(x.dtype)
     rhs = mass[:, None] * x
-    flat = rhs if x.ndim == 2 else rhs.transpose(0, 1)  # (V, [B,] C)
-    out = []
-    for c in range(x.shape[-1]):
-        values = m_on_pattern + t[c] * L
-        out.append(spd_solve(ops.pattern, values, flat[..., c], slot=f"diffusion-{c}"))
-    y = torch.stack(out, dim=-1)
-    return y if x.ndim == 2 else y.transpose(0, 1)
+    flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
+    times, group = torch.unique(t.detach(), return_inverse=True)
+    out = torch.zeros_like(flat)
+    for g in range(times.shape[0]):
+        channels = (group == g).nonzero()[:, 0]
+        values = m_on_pattern + times[g] * L
+        block = flat[..., channels]
+        shape = block.shape
+        solved = spd_solve(ops.pattern, values, block.reshape(shape[0], -1), slot=f"diffusion-{g}")
+        solved = solved.reshape(shape)
+        if t.requires_grad:
+            # dY_c / dt_c = -(M + t_c L)^{-1} L Y_c, each channel to its own time (same factor)
+            LY = ops.pattern.matvec(L, solved.detach().reshape(shape[0], -1))
+            dY = -spd_solve(ops.pattern, values, LY, slot=f"diffusion-{g}").reshape(shape)
+            solved = solved + (t[channels] - t[channels].detach()) * dY
+        out = out.index_copy(-1, channels, solved)
+    return out if x.ndim == 2 else out.permute(1, 0, 2)
 
 
 def diffuse(x: Tensor, t: Tensor, ops: Operators, method: str = "spectral") -> Tensor:

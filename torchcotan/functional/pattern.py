@@ -35,6 +35,16 @@ class SparsityPattern:
     def device(self) -> torch.device:
         return self.indices.device
 
+    def matvec(self, values: Tensor, x: Tensor) -> Tensor:
+        """A x for the matrix with ``values`` (nnz,) on this pattern; x (V,) or (V, C).
+
+        A gather-scatter, O(nnz C), differentiable with respect to values and x.
+        """
+        rows, cols = self.indices
+        xs = x if x.ndim == 2 else x[:, None]
+        y = torch.zeros_like(xs).index_add(0, rows, values[:, None] * xs.index_select(0, cols))
+        return y if x.ndim == 2 else y[:, 0]
+
     def to(self, device: torch.device | str) -> SparsityPattern:
         """The same pattern with its index tensors on ``device`` (factorisations are not moved)."""
         return SparsityPattern(

@@ -175,15 +175,9 @@ def _implicit_step(
     # Dirichlet: pinned rows and columns become identity, their known values move to the right
     rows, cols = mesh.pattern.indices
     fixed = mask.to(values.dtype)
-    rhs = rhs - _matvec(mesh, values * fixed[cols] * (1 - fixed[rows]), x * fixed[:, None])
+    rhs = rhs - mesh.pattern.matvec(values * fixed[cols] * (1 - fixed[rows]), x * fixed[:, None])
     keep = (1 - fixed[rows]) * (1 - fixed[cols])
     values = values * keep
     values = values.index_add(0, mesh.pattern.diag_pos, fixed)
     rhs = torch.where(mask[:, None], x, rhs)
     return spd_solve(mesh, values, rhs, slot="smoothing-pinned")
-
-
-def _matvec(mesh: SimplexMesh, values: Tensor, x: Tensor) -> Tensor:
-    """A x for pattern values (nnz,), differentiable in both (a gather-scatter, O(nnz C))."""
-    rows, cols = mesh.pattern.indices
-    return torch.zeros_like(x).index_add(0, rows, values[:, None] * x.index_select(0, cols))
