@@ -99,7 +99,7 @@ def test_pack_is_block_diagonal(backend: str) -> None:
 
 
 def test_torch_topology_matches_numba() -> None:
-    from torchcotan.simplex_mesh import _edges_with_torch
+    from torchcotan.functional._assembly import edges_with_torch
 
     for name in ("spot.obj", "octopus-low.mesh"):
         _, simplices = load(name)
@@ -108,7 +108,7 @@ def test_torch_topology_matches_numba() -> None:
         simplices = torch.cat([simplices, bad])
         mesh = tc.SimplexMesh(simplices)
         order = tc.simplex_edge_order(mesh.n).numpy()
-        edges, pair_edge, edge_ptr = _edges_with_torch(
+        edges, pair_edge, edge_ptr = edges_with_torch(
             simplices, order[:, 0].copy(), order[:, 1].copy(), mesh.num_verts
         )
         assert np.array_equal(edges, mesh.edges.numpy())
