@@ -152,3 +152,18 @@ def test_learned_diffusion_packed_batches_and_times() -> None:
         layer(torch.randn(5, 3), a[2])
     with pytest.raises(ValueError, match=r"method must be one of"):
         tc.nn.LearnedDiffusion(2, method="dense")
+
+
+def test_implicit_diffusion_without_kept_factorisations() -> None:
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.2)
+    ops = tc.compute_operators(verts, faces, k=8)
+    x = torch.randn(verts.shape[0], 3, dtype=torch.float64, requires_grad=True)
+    t = torch.tensor([0.01, 0.02, 0.05], dtype=torch.float64, requires_grad=True)
+    kept = implicit_diffusion(x, t, ops, keep_factors=True)
+    ops.pattern.factors.clear()
+    freed = implicit_diffusion(x, t, ops, keep_factors=False)
+    assert not ops.pattern.factors  # nothing held after the call
+    torch.testing.assert_close(kept, freed)
+    assert torch.autograd.gradcheck(
+        lambda a, s: implicit_diffusion(a, s, ops, keep_factors=False), (x, t)
+    )

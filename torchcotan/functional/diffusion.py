@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from .solve import spd_solve
+from .solve import CholeskyFactor, cached_factor, spd_solve
 
 if TYPE_CHECKING:
     from ..operators import Operators
@@ -39,13 +39,18 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
     return evecs @ (decay * coefs)
 
 
-def implicit_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
+def implicit_diffusion(
+    x: Tensor, t: Tensor, ops: Operators, keep_factors: bool | None = None
+) -> Tensor:
     """``(M + t_c L)^{-1} M x_c`` per channel c: one backward-Euler step of heat flow for time t_c,
     by sparse Cholesky.
 
     Channels with equal times share one factorisation and one multi-right-hand-side solve (at
-    initialisation all times are equal); each distinct time costs one factorisation, cached on
-    ``ops.pattern`` while it is unchanged and reused by the backward pass.
+    initialisation all times are equal); each distinct time costs one factorisation.
+    ``keep_factors``: keep them (cached on ``ops.pattern`` while the times are unchanged, reused
+    by backward) or free each after its solve and factor again in backward (half the speed, one
+    factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
+    a factorisation of a 164k-vertex surface takes about 200 MB.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
     """
@@ -58,18 +63,26 @@ def implicit_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
     rhs = mass[:, None] * x
     flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
     times, group = torch.unique(t.detach(), return_inverse=True)
+    keep = times.shape[0] <= 8 if keep_factors is None else keep_factors
     out = torch.zeros_like(flat)
     for g in range(times.shape[0]):
         channels = (group == g).nonzero()[:, 0]
         values = m_on_pattern + times[g] * L
+        slot = f"diffusion-{g}"
+        factor = (
+            cached_factor(ops.pattern, values, slot)
+            if keep
+            else CholeskyFactor(ops.pattern, values)
+        )
         block = flat[..., channels]
         shape = block.shape
-        solved = spd_solve(ops.pattern, values, block.reshape(shape[0], -1), slot=f"diffusion-{g}")
-        solved = solved.reshape(shape)
+        solved = spd_solve(
+            ops.pattern, values, block.reshape(shape[0], -1), factor=factor, keep=keep
+        ).reshape(shape)
         if t.requires_grad:
             # dY_c / dt_c = -(M + t_c L)^{-1} L Y_c, each channel to its own time (same factor)
             LY = ops.pattern.matvec(L, solved.detach().reshape(shape[0], -1))
-            dY = -spd_solve(ops.pattern, values, LY, slot=f"diffusion-{g}").reshape(shape)
+            dY = -factor.solve(LY).reshape(shape)
             solved = solved + (t[channels] - t[channels].detach()) * dY
         out = out.index_copy(-1, channels, solved)
     return out if x.ndim == 2 else out.permute(1, 0, 2)

@@ -95,41 +95,55 @@ def cached_factor(
 class _SPDSolve(torch.autograd.Function):
     @staticmethod
     def forward(
-        ctx: FunctionCtx, values: Tensor, B: Tensor, pattern: SparsityPattern, slot: str
+        ctx: FunctionCtx,
+        values: Tensor,
+        B: Tensor,
+        pattern: SparsityPattern,
+        factor: CholeskyFactor,
+        keep: bool,
     ) -> Tensor:
-        factor = cached_factor(pattern, values, slot)
         X = factor.solve(B).to(B.dtype)
-        ctx.save_for_backward(X)
-        ctx.factor, ctx.pattern = factor, pattern  # type: ignore[attr-defined]
+        ctx.save_for_backward(X, values)
+        # keep=False frees the factorisation now and refactors in backward: memory for time
+        ctx.factor, ctx.pattern = (factor if keep else None), pattern  # type: ignore[attr-defined]
         return X
 
     @staticmethod
     @once_differentiable
-    def backward(ctx: Any, Xbar: Tensor) -> tuple[Tensor | None, Tensor | None, None, None]:
-        (X,) = ctx.saved_tensors
-        Bbar = ctx.factor.solve(Xbar).to(Xbar.dtype)
+    def backward(ctx: Any, Xbar: Tensor) -> tuple[Tensor | None, Tensor | None, None, None, None]:
+        X, values = ctx.saved_tensors
+        factor = ctx.factor if ctx.factor is not None else CholeskyFactor(ctx.pattern, values)
+        Bbar = factor.solve(Xbar).to(Xbar.dtype)
         gvals = None
         if ctx.needs_input_grad[0]:
             rows, cols = ctx.pattern.indices
             b2, x2 = (Bbar, X) if Bbar.ndim == 2 else (Bbar[:, None], X[:, None])
             gvals = -(b2.index_select(0, rows) * x2.index_select(0, cols)).sum(-1)
-        return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None
+        return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None, None
 
 
 def spd_solve(
-    where: SimplexMesh | SparsityPattern, values: Tensor, B: Tensor, slot: str = "default"
+    where: SimplexMesh | SparsityPattern,
+    values: Tensor,
+    B: Tensor,
+    slot: str = "default",
+    factor: CholeskyFactor | None = None,
+    keep: bool = True,
 ) -> Tensor:
-    """Solve A X = B for the SPD matrix A with ``values`` (nnz,) on ``mesh``'s pattern of L.
+    """Solve A X = B for the SPD matrix A with ``values`` (nnz,) on a mesh's pattern of L.
 
-    Differentiable with respect to ``values`` and ``B``; the factorisation is cached on the mesh
-    (per ``slot`` and dtype) and reused for as long as the values are unchanged, including by the
-    backward pass.
+    Differentiable with respect to ``values`` and ``B``. By default the factorisation is cached
+    on the pattern (per ``slot`` and dtype), reused while the values are unchanged, and kept for
+    the backward pass. ``keep=False`` (with a ``factor`` made by the caller, or a fresh one) holds
+    no factorisation after the call: backward factors again, trading time for memory when many
+    distinct matrices are solved (per-channel diffusion on large meshes).
 
     Args:
         where: a ``SimplexMesh`` or its ``SparsityPattern``; ``values`` are in the order of
             ``mesh.cotan_laplacian(...).values()``.
         values: (nnz,) matrix values, e.g. ``mass + t * L`` on the pattern.
         B: (V,) or (V, C) right-hand sides.
+        factor: a ``CholeskyFactor`` of exactly these values, to reuse.
 
     Returns:
         X with the shape, dtype and device of B.
@@ -140,4 +154,6 @@ def spd_solve(
     V = pattern.num_verts
     if B.ndim not in (1, 2) or B.shape[0] != V:
         raise ValueError(f"B must have shape ({V},) or ({V}, C), got {tuple(B.shape)}")
-    return _SPDSolve.apply(values, B, pattern, slot)
+    if factor is None:
+        factor = cached_factor(pattern, values, slot) if keep else CholeskyFactor(pattern, values)
+    return _SPDSolve.apply(values, B, pattern, factor, keep)
