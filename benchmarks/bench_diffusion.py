@@ -23,6 +23,9 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--channels", type=int, default=None)
     parser.add_argument("--methods", default="spectral,implicit")
+    parser.add_argument(
+        "--times", default="both", choices=["equal", "distinct", "both"], help="implicit runs"
+    )
     args = parser.parse_args()
     sphere = trimesh.creation.icosphere(subdivisions=5 if args.quick else 7)
     k = 32 if args.quick else 128
@@ -34,8 +37,16 @@ def main() -> None:
     print(f"icosphere: {verts.shape[0]} vertices, C = {C}, k = {k}")
     print(f"  compute_operators (once)            {time.perf_counter() - t0:8.2f} s")
     x = torch.randn(verts.shape[0], C, dtype=torch.float64)
-    for method in args.methods.split(","):
+    runs = [
+        (m, False) for m in args.methods.split(",") if m == "spectral" or args.times != "distinct"
+    ]
+    if "implicit" in args.methods and args.times != "equal":
+        runs.append(("implicit", True))
+    for method, distinct in runs:
         layer = tc.nn.LearnedDiffusion(C, method=method, init_time=1e-3).double()
+        if distinct:  # as after training: every channel its own time, one factorisation each
+            with torch.no_grad():
+                layer.log_time += torch.linspace(-1.0, 1.0, C, dtype=torch.float64)
         xi = x.clone().requires_grad_(True)
         t0 = time.perf_counter()
         out = layer(xi, ops)
@@ -43,8 +54,13 @@ def main() -> None:
         t0 = time.perf_counter()
         out.square().sum().backward()
         t_bwd = time.perf_counter() - t0
+        label = (
+            method
+            if method == "spectral"
+            else f"implicit, {'distinct' if distinct else 'equal'} times"
+        )
         print(
-            f"  {method:<9} forward {t_fwd:8.3f} s   backward {t_bwd:8.3f} s   total {t_fwd + t_bwd:8.3f} s"
+            f"  {label:<26} forward {t_fwd:8.3f} s   backward {t_bwd:8.3f} s   total {t_fwd + t_bwd:8.3f} s"
         )
 
 
