@@ -50,7 +50,7 @@ def implicit_diffusion(
     ``keep_factors``: keep them (cached on ``ops.pattern`` while the times are unchanged, reused
     by backward) or free each after its solve and factor again in backward (half the speed, one
     factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
-    a factorisation of a 164k-vertex surface takes about 200 MB.
+    a factorisation of a 164k-vertex surface takes about 120 MB.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
     """
