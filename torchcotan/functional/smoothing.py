@@ -136,39 +136,39 @@ def laplacian_smoothing(
     t = default_step(mesh, verts, method) if step is None else step
     mask = _pinned_mask(mesh, pinned, verts.device)
     x, geometry = field, verts
+    Lv, M = _geometry_operators(mesh, geometry)
     for _ in range(iterations):
         if method == "implicit":
-            new = _implicit_step(mesh, geometry, x, t, mask)
+            new = _implicit_step(mesh, Lv, M, x, t, mask)
         elif method == "explicit":
-            new = x - t * _mass_inverse_laplacian(mesh, geometry, x)
+            new = x - t * _divide(mesh.pattern.matvec(Lv, x), M)
         else:
-            half = x - t * _normalised_laplacian(mesh, geometry, x)
+            D = Lv[mesh.pattern.diag_pos]
+            half = x - t * _divide(mesh.pattern.matvec(Lv, x), D)
             half = half if mask is None else torch.where(mask[:, None], field, half)
-            new = half - taubin_mu * _normalised_laplacian(mesh, geometry, half)
+            new = half - taubin_mu * _divide(mesh.pattern.matvec(Lv, half), D)
         x = new if mask is None else torch.where(mask[:, None], field, new)
         if rebuild:
             geometry = x
+            Lv, M = _geometry_operators(mesh, geometry)
     return x
 
 
-def _mass_inverse_laplacian(mesh: SimplexMesh, verts: Tensor, x: Tensor) -> Tensor:
-    M = mesh.mass_matrix(verts).values()
-    LX = mesh.apply_laplacian(verts, x)
-    return torch.where(M[:, None] > 0, LX / M.clamp_min(torch.finfo(M.dtype).tiny)[:, None], 0.0)
+def _geometry_operators(mesh: SimplexMesh, verts: Tensor) -> tuple[Tensor, Tensor]:
+    """L's values (nnz,) on the pattern and the lumped masses (V,): once per geometry."""
+    return mesh.cotan_laplacian(verts).values(), mesh.mass_matrix(verts).values()
 
 
-def _normalised_laplacian(mesh: SimplexMesh, verts: Tensor, x: Tensor) -> Tensor:
-    D = mesh.cotan_laplacian(verts).values()[mesh.pattern.diag_pos]
-    LX = mesh.apply_laplacian(verts, x)
-    safe = D.abs() > torch.finfo(D.dtype).tiny
-    return torch.where(safe[:, None], LX / torch.where(safe, D, 1.0)[:, None], 0.0)
+def _divide(y: Tensor, d: Tensor) -> Tensor:
+    """y / d row-wise, 0 where d vanishes (zero-mass vertices, empty rows)."""
+    safe = d.abs() > torch.finfo(d.dtype).tiny
+    return torch.where(safe[:, None], y / torch.where(safe, d, 1.0)[:, None], 0.0)
 
 
 def _implicit_step(
-    mesh: SimplexMesh, verts: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
+    mesh: SimplexMesh, Lv: Tensor, M: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
 ) -> Tensor:
-    values = shifted_values(mesh, verts, t)
-    M = mesh.mass_matrix(verts).values()
+    values = (t * Lv).index_add(0, mesh.pattern.diag_pos, M)
     rhs = M[:, None] * x
     if mask is None:
         return spd_solve(mesh, values, rhs, slot="smoothing")
