@@ -1,69 +1,183 @@
-"""The command line: ``torchcotan info [MESH]`` (the bundled sample mesh when MESH is omitted)."""
+"""The command line: ``torchcotan info | features | render`` (the bundled sample mesh by default).
+
+    torchcotan info [MESH]
+    torchcotan features [MESH_OR_FOLDER] --k 128 --hks 16 --wks 16 --out DIR [--workers N]
+    torchcotan render [MESH] --field hks:4 --out picture.png [--cut z:0.5] [--no-spectrum]
+
+Exit codes: 0 success; 1 some meshes of a folder failed (the rest were written); 2 bad input.
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import torch
 
-from .io import load_mesh, sample_mesh_path
-from .simplex_mesh import SimplexMesh
+from .io import read_mesh, sample_mesh_path
+
+
+def _source(path: str | None) -> tuple[str, str]:
+    if path is None:
+        return str(sample_mesh_path()), "  (bundled sample)"
+    return path, ""
 
 
 def _info(path: str | None) -> int:
-    source = path or str(sample_mesh_path())
-    verts, simplices = load_mesh(source)
+    from .quality import SLIVER_DEGREES, mesh_report
+    from .simplex_mesh import SimplexMesh
+
+    source, note = _source(path)
+    loaded = read_mesh(source)
+    verts, simplices = loaded.verts, loaded.simplices
     t0 = time.perf_counter()
     mesh = SimplexMesh(simplices, verts.shape[0])
     t_topology = time.perf_counter() - t0
     t0 = time.perf_counter()
     L = mesh.cotan_laplacian(verts)
     t_values = time.perf_counter() - t0
-    w = mesh.cotan_weights(verts)
-    vol = mesh.simplex_volumes(verts)
-    n, m = mesh.n, verts.shape[1]
+    r = mesh_report(verts, simplices, mesh)
     v = verts.clone().requires_grad_(True)
     (grad,) = torch.autograd.grad(mesh.simplex_volumes(v).sum(), v)
     LV = mesh.apply_laplacian(verts, verts)
     identity_err = float((grad - LV).abs().max() / LV.abs().max().clamp_min(1e-300))
-    print(f"mesh            {source}{'  (bundled sample)' if path is None else ''}")
-    print(f"dimension       n = {n} simplices in R^{m}")
-    print(
-        f"counts          {mesh.num_verts} vertices, {mesh.num_edges} edges, {mesh.num_simplices} simplices"
-    )
-    print(
-        f"boundary        {mesh.boundary_faces.shape[0]} faces, {int(mesh.boundary_vertices.sum())} vertices"
-    )
-    print(
-        f"total volume    {float(vol.sum()):.6g}   (degenerate simplices: {int((vol == 0).sum())})"
-    )
-    print(
-        f"cotan weights   min {float(w.min()):.4g}, max {float(w.max()):.4g}, negative: {int((w < 0).sum())}"
-    )
-    print(
-        f"L               {L.shape[0]} x {L.shape[1]}, {L._nnz()} stored entries, positive semidefinite"
-    )
-    print(f"eq. (1)         |grad vol - L verts| / |L verts| = {identity_err:.2e}")
-    print(f"timing          topology {t_topology * 1e3:.1f} ms, values {t_values * 1e3:.1f} ms")
+    angle = "corner angles" if r.n == 2 else "dihedral angles"
+    lines = [
+        f"mesh            {source}{note}",
+        f"cells           {loaded.report}",
+        f"dimension       n = {r.n} simplices in R^{r.ambient_dim}",
+        f"counts          {r.num_verts} vertices, {r.num_edges} edges, {r.num_simplices} simplices",
+        f"boundary        {r.boundary_faces} faces, {r.boundary_verts} vertices; "
+        f"{r.nonmanifold_faces} faces in more than two simplices",
+        f"components      {r.components} (unreferenced vertices: {r.unreferenced_verts})",
+        f"total volume    {r.total_volume:.6g}   (smallest simplex {r.min_volume:.3g})",
+        f"degenerate      {r.degenerate} simplices (zero weight and mass)",
+    ]
+    if r.n >= 2:
+        lines.append(
+            f"{angle:<15} min {r.min_dihedral:.2f} deg, max {r.max_dihedral:.2f} deg; "
+            f"{r.slivers} simplices below {SLIVER_DEGREES:g} deg"
+        )
+    lines += [
+        f"cotan weights   min {r.min_weight:.4g}, max {r.max_weight:.4g}, negative: {r.negative_weights} of {r.num_edges}",
+        f"L               {L.shape[0]} x {L.shape[1]}, {L._nnz()} stored entries, positive semidefinite",
+        f"eq. (1)         |grad vol - L verts| / |L verts| = {identity_err:.2e}",
+        f"timing          topology {t_topology * 1e3:.1f} ms, values {t_values * 1e3:.1f} ms",
+    ]
+    print("\n".join(lines))
     return 0
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _features(args: argparse.Namespace) -> int:
+    from .features import default_cache_dir, features_to_files, mesh_files
+
+    source, note = _source(args.mesh)
+    paths = mesh_files(source)
+    cache = None if args.no_cache else (args.cache or default_cache_dir())
+    workers = args.workers or min(len(paths), os.cpu_count() or 1)
+    print(f"{len(paths)} mesh file(s) from {source}{note} -> {args.out} ({workers} worker(s))")
+    results = features_to_files(
+        paths,
+        args.out,
+        k=args.k,
+        hks=args.hks,
+        wks=args.wks,
+        scale_invariant=not args.no_scale_invariant,
+        cache_dir=cache,
+        workers=workers,
+        progress=not args.quiet,
+    )
+    failed = [r for r in results if r.error is not None]
+    print(f"wrote {len(results) - len(failed)} of {len(results)} to {args.out} (summary.csv)")
+    for r in failed:
+        print(f"torchcotan: failed on {r.path}: {r.error}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from .render import render
+
+    source, note = _source(args.mesh)
+    verts, simplices = read_mesh(source).verts, read_mesh(source).simplices
+    render(
+        args.out,
+        verts,
+        simplices,
+        field=args.field,
+        k=args.k,
+        spectrum=not args.no_spectrum,
+        cut=args.cut,
+        cmap=args.cmap,
+        elev=args.elev,
+        azim=args.azim,
+        up=args.up,
+        title=f"{Path(source).name}: {args.field}",
+    )
+    print(f"wrote {args.out} ({args.field} on {source}{note})")
+    return 0
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="torchcotan", description="The n-dimensional cotan Laplacian."
+        prog="torchcotan",
+        description="The n-dimensional cotan Laplacian: mesh statistics, spectral features, pictures.",
     )
     sub = parser.add_subparsers(dest="command")
-    info = sub.add_parser("info", help="dimension, counts, boundary, volume, weights of a mesh")
-    info.add_argument("mesh", nargs="?", help="a mesh file (default: the bundled sample, spot)")
-    args = parser.parse_args(argv)
-    if args.command in (None, "info"):
-        try:
+    default = "a mesh file (default: the bundled sample, spot)"
+    info = sub.add_parser("info", help="counts, boundary, components, volume and quality")
+    info.add_argument("mesh", nargs="?", help=default)
+
+    feats = sub.add_parser("features", help="eigenbasis, HKS and WKS per mesh into .npz files")
+    feats.add_argument("mesh", nargs="?", help="a mesh file or a folder of them (default: spot)")
+    feats.add_argument("--out", default="features", help="output folder (default: ./features)")
+    feats.add_argument("--k", type=int, default=128, help="eigenpairs (default 128)")
+    feats.add_argument("--hks", type=int, default=16, help="HKS times (default 16, 0: none)")
+    feats.add_argument("--wks", type=int, default=16, help="WKS energies (default 16, 0: none)")
+    feats.add_argument(
+        "--no-scale-invariant", action="store_true", help="raw HKS/WKS, not mass-normalised"
+    )
+    feats.add_argument("--cache", help="operator cache folder (default ~/.cache/torchcotan)")
+    feats.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    feats.add_argument("--workers", type=int, help="processes (default: one per core)")
+    feats.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    rend = sub.add_parser("render", help="a picture of a per-vertex field and the spectrum")
+    rend.add_argument("mesh", nargs="?", help=default)
+    rend.add_argument(
+        "--field",
+        default="hks:4",
+        help="hks:I, wks:I, evec:I, mean-curvature, mass, x, y, z (default hks:4)",
+    )
+    rend.add_argument(
+        "--out", default="torchcotan.png", help="picture file (default ./torchcotan.png)"
+    )
+    rend.add_argument(
+        "--k", type=int, default=64, help="eigenpairs for spectral fields (default 64)"
+    )
+    rend.add_argument("--cut", help="tets: x, y or z[:fraction], draw the mesh cut there")
+    rend.add_argument("--no-spectrum", action="store_true", help="leave out the spectrum plot")
+    rend.add_argument("--cmap", help="matplotlib colour map (default viridis; evec: coolwarm)")
+    rend.add_argument("--elev", type=float, default=20.0, help="camera elevation, degrees")
+    rend.add_argument("--azim", type=float, default=-60.0, help="camera azimuth, degrees")
+    rend.add_argument(
+        "--up", default="y", choices=["x", "y", "z"], help="vertical axis (default y)"
+    )
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    command = args.command or "info"
+    try:
+        if command == "info":
             return _info(getattr(args, "mesh", None))
-        except (FileNotFoundError, ValueError) as err:
-            print(f"torchcotan: {err}", file=sys.stderr)
-            return 2
-    parser.error(f"unknown command {args.command!r}")
-    return 2
+        if command == "features":
+            return _features(args)
+        return _render(args)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"torchcotan: {err}", file=sys.stderr)
+        return 2

@@ -1,0 +1,117 @@
+"""Mesh files in and out: load_mesh / read_mesh / save_mesh."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+import torch
+from conftest import DATA
+
+from torchcotan.io import load_mesh, read_mesh, sample_mesh_path, save_mesh
+
+
+def test_load_mesh_formats() -> None:
+    verts, tets = load_mesh(DATA / "bunny.mesh", dtype=torch.float32)
+    assert verts.dtype == torch.float32 and tets.shape == (34055, 4)
+    verts, faces = load_mesh(sample_mesh_path())
+    assert verts.shape == (2930, 3) and faces.shape == (5856, 3) and faces.dtype == torch.int64
+
+
+def test_mixed_cells_use_the_highest_dimension_and_say_so(caplog: pytest.LogCaptureFixture) -> None:
+    # the Medit file holds tetrahedra and the boundary triangles
+    found = meshio.read(DATA / "octopus-low.mesh")
+    counts = {c.type: len(c.data) for c in found.cells}
+    with caplog.at_level(logging.INFO, logger="torchcotan.io"):
+        m = read_mesh(DATA / "octopus-low.mesh")
+    assert m.used == "tetra" and m.simplices.shape == (counts["tetra"], 4)
+    expected = f"{counts['tetra']} tetra cells used; ignored {counts['triangle']} triangle"
+    assert m.report == expected
+    assert expected in caplog.text
+
+
+def test_non_simplex_cells_are_named(tmp_path: Path) -> None:
+    quads = tmp_path / "quad.vtk"
+    meshio.write(
+        quads, meshio.Mesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [("quad", [[0, 1, 2, 3]])])
+    )
+    with pytest.raises(ValueError, match=r"holds no simplex cells \(found \['quad'\]\).*split"):
+        load_mesh(quads)
+    cube = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=float)
+    hexes = tmp_path / "hex.vtu"
+    meshio.write(hexes, meshio.Mesh(cube, [("hexahedron", [[0, 1, 3, 2, 4, 5, 7, 6]])]))
+    with pytest.raises(ValueError, match=r"found \['hexahedron'\]"):
+        load_mesh(hexes)
+    # hexahedra beside tetrahedra: the tets are used, the hexes reported as ignored
+    mixed = tmp_path / "mixed.vtu"
+    meshio.write(
+        mixed,
+        meshio.Mesh(cube, [("hexahedron", [[0, 1, 3, 2, 4, 5, 7, 6]]), ("tetra", [[0, 1, 2, 4]])]),
+    )
+    m = read_mesh(mixed)
+    assert m.simplices.tolist() == [[0, 1, 2, 4]] and "ignored 1 hexahedron" in m.report
+
+
+def test_read_errors(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="mesh file not found"):
+        load_mesh(tmp_path / "nope.off")
+    bad = tmp_path / "bad.xyz123"
+    bad.write_text("not a mesh")
+    with pytest.raises(ValueError, match="cannot read"):
+        load_mesh(bad)
+    empty = tmp_path / "empty.vtu"
+    meshio.write(empty, meshio.Mesh(np.zeros((3, 3)), [("triangle", np.zeros((0, 3), int))]))
+    with pytest.raises(ValueError, match=r"empty\.vtu"):
+        load_mesh(empty)
+    garbage = tmp_path / "garbage.off"
+    garbage.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")
+    with pytest.raises(ValueError, match=r"garbage\.off"):
+        load_mesh(garbage)
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".vtk", ".ply", ".msh", ".obj", ".off", ".mesh"])
+def test_save_and_load_round_trip(tmp_path: Path, suffix: str) -> None:
+    verts, faces = load_mesh(sample_mesh_path())
+    path = tmp_path / f"spot{suffix}"
+    fields = None
+    if suffix in (".vtu", ".vtk", ".ply"):
+        fields = {"u": torch.arange(verts.shape[0], dtype=torch.float64), "g": verts * 2}
+    save_mesh(path, verts, faces, fields)
+    v2, f2 = load_mesh(path)
+    assert torch.equal(f2, faces)
+    torch.testing.assert_close(v2, verts, rtol=0, atol=1e-6)
+    if fields is not None:
+        data = meshio.read(path).point_data
+        np.testing.assert_allclose(data["u"], fields["u"].numpy())
+        if suffix == ".ply":  # scalars only: a (V, 3) field becomes g_0, g_1, g_2
+            np.testing.assert_allclose(data["g_1"], fields["g"][:, 1].numpy())
+        else:
+            np.testing.assert_allclose(data["g"], fields["g"].numpy())
+
+
+def test_save_tets_and_stl_soup(tmp_path: Path) -> None:
+    verts, tets = load_mesh(DATA / "octopus-low.mesh")
+    save_mesh(tmp_path / "o.vtu", verts, tets, {"x": verts[:, 0]})
+    v2, t2 = load_mesh(tmp_path / "o.vtu")
+    assert torch.equal(t2, tets) and torch.equal(v2, verts)
+    # STL stores every triangle's corners separately: reading merges them back
+    verts, faces = load_mesh(sample_mesh_path())
+    save_mesh(tmp_path / "s.stl", verts, faces)
+    v3, f3 = load_mesh(tmp_path / "s.stl")
+    assert v3.shape == verts.shape and f3.shape == faces.shape
+
+
+def test_save_errors(tmp_path: Path) -> None:
+    verts, faces = load_mesh(sample_mesh_path())
+    for suffix in (".obj", ".msh"):
+        with pytest.raises(ValueError, match=rf"\{suffix} files cannot hold per-vertex fields"):
+            save_mesh(tmp_path / f"a{suffix}", verts, faces, {"u": verts[:, 0]})
+    with pytest.raises(ValueError, match=r"field 'u' must have shape \(2930,\)"):
+        save_mesh(tmp_path / "a.vtu", verts, faces, {"u": verts[:10, 0]})
+    with pytest.raises(ValueError, match="got n = 4 simplices"):
+        save_mesh(tmp_path / "a.vtu", torch.zeros(5, 4), torch.tensor([[0, 1, 2, 3, 4]]))
+    with pytest.raises(ValueError, match=r"verts must be \(V, m\)"):
+        save_mesh(tmp_path / "a.vtu", verts[0], faces)

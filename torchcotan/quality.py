@@ -1,0 +1,119 @@
+"""Mesh statistics for ``torchcotan info``: counts, boundary, components, volume and quality."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from scipy.sparse.csgraph import connected_components
+from torch import Tensor
+
+from .simplex_mesh import SimplexMesh
+
+SLIVER_DEGREES = 5.0  # simplices whose smallest dihedral angle is below this count as slivers
+
+
+@dataclass(frozen=True)
+class MeshReport:
+    """What ``mesh_report`` measured. Angles in degrees; volumes in the mesh's units^n.
+
+    ``min_dihedral`` / ``max_dihedral`` are the extreme angles between two facets of a simplex
+    (for triangles: the corner angles; undefined, NaN, for curves), over non-degenerate simplices.
+    ``nonmanifold_faces`` counts (n-1)-faces shared by more than two simplices.
+    ``degenerate`` counts simplices at rounding-level relative volume (zero weight and mass in
+    torchcotan); ``slivers`` those with a dihedral angle below ``SLIVER_DEGREES``.
+    """
+
+    n: int
+    ambient_dim: int
+    num_verts: int
+    num_edges: int
+    num_simplices: int
+    boundary_faces: int
+    nonmanifold_faces: int
+    boundary_verts: int
+    components: int
+    unreferenced_verts: int
+    total_volume: float
+    min_volume: float
+    degenerate: int
+    slivers: int
+    min_dihedral: float
+    max_dihedral: float
+    negative_weights: int
+    min_weight: float
+    max_weight: float
+
+
+def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
+    """(S, n(n+1)/2) angles in radians between each pair of facets of each simplex (n >= 2).
+
+    With ``P_ab = grad(lambda_a) . grad(lambda_b)`` (barycentric gradients), the interior
+    dihedral angle at the face opposite vertices a and b is ``arccos(-P_ab / sqrt(P_aa P_bb))``.
+    Degenerate simplices give NaN.
+    """
+    n = simplices.shape[1] - 1
+    if n < 2:
+        raise ValueError(f"dihedral angles need simplices of dimension n >= 2, got n = {n}")
+    x = verts.double()[simplices]  # (S, n+1, m)
+    E = x[:, 1:] - x[:, :1]  # (S, n, m)
+    G = E @ E.transpose(1, 2)
+    Ginv = torch.linalg.pinv(G, hermitian=True)
+    P = torch.zeros(len(simplices), n + 1, n + 1, dtype=torch.float64)
+    P[:, 1:, 1:] = Ginv
+    P[:, 0, 1:] = -Ginv.sum(1)
+    P[:, 1:, 0] = -Ginv.sum(2)
+    P[:, 0, 0] = Ginv.sum((1, 2))
+    a, b = torch.triu_indices(n + 1, n + 1, 1)
+    d = torch.diagonal(P, dim1=1, dim2=2)
+    cos = -P[:, a, b] / (d[:, a] * d[:, b]).sqrt()
+    return torch.arccos(cos.clamp(-1.0, 1.0))
+
+
+def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = None) -> MeshReport:
+    """Counts, boundary, connected components, volume and quality of a simplicial mesh."""
+    mesh = mesh if mesh is not None else SimplexMesh(simplices, verts.shape[0])
+    with torch.no_grad():
+        vol = mesh.simplex_volumes(verts).double()
+        w = mesh.cotan_weights(verts).double()
+    V = mesh.num_verts
+    edges = mesh.edges.cpu().numpy()
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(V, V))
+    referenced = np.zeros(V, dtype=bool)
+    referenced[mesh.simplices.cpu().numpy().reshape(-1)] = True
+    _, labels = connected_components(graph, directed=False)
+    components = len(np.unique(labels[referenced]))
+    k = mesh.n + 1
+    facets = torch.cat([mesh.simplices[:, [j for j in range(k) if j != i]] for i in range(k)])
+    _, shared = torch.unique(facets.sort(dim=1).values, dim=0, return_counts=True)
+    good = vol > 0
+    lo = hi = math.nan
+    slivers = 0
+    if mesh.n >= 2 and bool(good.any()):
+        angles = torch.rad2deg(dihedral_angles(verts.cpu(), mesh.simplices.cpu()[good.cpu()]))
+        lo, hi = float(angles.min()), float(angles.max())
+        slivers = int((angles.min(1).values < SLIVER_DEGREES).sum())
+    return MeshReport(
+        n=mesh.n,
+        ambient_dim=int(verts.shape[1]),
+        num_verts=V,
+        num_edges=mesh.num_edges,
+        num_simplices=mesh.num_simplices,
+        boundary_faces=int(mesh.boundary_faces.shape[0]),
+        nonmanifold_faces=int((shared > 2).sum()),
+        boundary_verts=int(mesh.boundary_vertices.sum()),
+        components=components,
+        unreferenced_verts=int((~referenced).sum()),
+        total_volume=float(vol.sum()),
+        min_volume=float(vol.min()) if vol.numel() else math.nan,
+        degenerate=int((~good).sum()),
+        slivers=slivers,
+        min_dihedral=lo,
+        max_dihedral=hi,
+        negative_weights=int((w < 0).sum()),
+        min_weight=float(w.min()) if w.numel() else math.nan,
+        max_weight=float(w.max()) if w.numel() else math.nan,
+    )
