@@ -45,7 +45,7 @@ class CholeskyFactor:
             bad = int((diag <= 0).nonzero()[0])
             raise ValueError(
                 "the matrix must be symmetric positive definite, got a non-positive diagonal "
-                f"entry at vertex {bad} (an unreferenced vertex has zero mass and no edges)"
+                f"entry at vertex {bad} (a vertex with zero mass and no edges: unreferenced, or all its simplices degenerate)"
             )
         solver_type = {
             torch.float64: cholespy.CholeskySolverD,
