@@ -102,7 +102,8 @@ def _render(args: argparse.Namespace) -> int:
     from .render import render
 
     source, note = _source(args.mesh)
-    verts, simplices = read_mesh(source).verts, read_mesh(source).simplices
+    loaded = read_mesh(source)
+    verts, simplices = loaded.verts, loaded.simplices
     render(
         args.out,
         verts,

@@ -254,22 +254,32 @@ def features_to_files(
                 initializer=_worker_init,
                 initargs=(queue,),
             ) as pool:
-                futures: list[Future[FeatureResult]] = [
-                    pool.submit(_worker, p, out, options) for p in paths
-                ]
-                pending = set(futures)
-                while pending:
+                futures: dict[Future[FeatureResult], Path] = {
+                    pool.submit(_worker, p, out, options): p for p in paths
+                }
+                done: dict[Path, FeatureResult] = {}
+                while len(done) < len(futures):
                     _drain(queue, advance)
-                    for f in [f for f in pending if f.done()]:
-                        pending.discard(f)
-                        _finish(bar, f.result())
+                    for f, p in futures.items():
+                        if p not in done and f.done():
+                            done[p] = _outcome(f, p)
+                            _finish(bar, done[p])
                     time.sleep(0.05)
                 _drain(queue, advance)
-                results = [f.result() for f in futures]
+                results = [done[p] for p in paths]
     bar.update(bar.total - bar.n)  # the stages failed meshes did not reach
     bar.close()
     _write_summary(out / "summary.csv", results)
     return results
+
+
+def _outcome(future: Future[FeatureResult], path: Path) -> FeatureResult:
+    try:
+        return future.result()
+    except Exception as err:  # the worker process died (BrokenProcessPool) or could not pickle
+        return FeatureResult(
+            path, None, f"worker process failed: {type(err).__name__}: {err}", 0, 0.0
+        )
 
 
 def _drain(queue: Any, advance: Callable[[str, str], None]) -> None:
