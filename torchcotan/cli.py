@@ -34,11 +34,13 @@ def _info(path: str | None) -> int:
     source, note = _source(path)
     loaded = read_mesh(source)
     verts, simplices = loaded.verts, loaded.simplices
+    mesh = SimplexMesh(simplices, verts.shape[0])  # the first call may compile the kernels
+    L = mesh.cotan_laplacian(verts)
     t0 = time.perf_counter()
-    mesh = SimplexMesh(simplices, verts.shape[0])
+    SimplexMesh(simplices, verts.shape[0])
     t_topology = time.perf_counter() - t0
     t0 = time.perf_counter()
-    L = mesh.cotan_laplacian(verts)
+    mesh.cotan_laplacian(verts)
     t_values = time.perf_counter() - t0
     r = mesh_report(verts, simplices, mesh)
     v = verts.clone().requires_grad_(True)
