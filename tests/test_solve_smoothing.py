@@ -78,7 +78,7 @@ def test_factor_is_cached_while_values_are_unchanged() -> None:
 def test_solve_rejects_singular_and_bad_shapes() -> None:
     verts, tets = kuhn_mesh(3, k=1)
     extra = torch.cat([verts, torch.zeros(1, 3, dtype=verts.dtype)])
-    with pytest.raises(ValueError, match=r"positive definite.*vertex 8.*unreferenced vertex"):
+    with pytest.raises(ValueError, match=r"positive definite.*vertex 8.*unreferenced"):
         tc.solve_shifted(extra, tets, torch.ones(9, dtype=torch.float64), 0.1)
     with pytest.raises(ValueError, match=r"t must be positive"):
         tc.solve_shifted(verts, tets, torch.ones(8, dtype=torch.float64), 0.0)
