@@ -2,6 +2,7 @@
 
     python benchmarks/bench_spectral.py            # icosphere with 164k vertices, k = 128
     python benchmarks/bench_spectral.py --quick    # 10k vertices, k = 32
+    python benchmarks/bench_spectral.py --arpack   # also: ARPACK with the same Cholesky factor
 
 Targets (issue 3): 128 eigenpairs in <= 0.5x the time of scipy ``eigsh(L, k, M, sigma=-1e-8)``;
 also reported: factorisation + 128 right-hand sides of ``(M + t L) X = B`` against scipy ``splu``.
@@ -21,9 +22,40 @@ import trimesh
 import torchcotan as tc
 
 
+def _arpack_with_cholespy(L: sp.csr_matrix, M: sp.csr_matrix, k: int) -> np.ndarray:
+    """laplacian_eigs' fallback (its method before the block solver): ARPACK, one RHS a solve."""
+    import cholespy
+
+    from torchcotan.functional.spectral import _arpack
+
+    sigma = -1e-8 * float(np.median(L.diagonal() / M.diagonal()))
+    A = (L - sigma * M).tocsr()
+    A.sort_indices()
+    factor = cholespy.CholeskySolverD(
+        A.shape[0],
+        A.indptr.astype(np.int32),
+        A.indices.astype(np.int32),
+        A.data,
+        cholespy.MatrixType.CSR,
+    )
+
+    def solve(b: np.ndarray) -> np.ndarray:
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        x = np.empty_like(b)
+        factor.solve(b, x)
+        return x
+
+    return _arpack(L, M, k, sigma, solve)[0]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument(
+        "--arpack",
+        action="store_true",
+        help="also time ARPACK shift-invert with torchcotan's Cholesky factor (the fallback)",
+    )
     args = parser.parse_args()
     sphere = trimesh.creation.icosphere(subdivisions=5 if args.quick else 7)
     k = 32 if args.quick else 128
@@ -45,7 +77,18 @@ def main() -> None:
     err = np.abs(np.sort(ref) - evals.numpy()).max()
     print(f"  scipy eigsh(L, k, M, sigma=-1e-8)   {t_scipy:8.2f} s")
     print(f"  torchcotan laplacian_eigs           {t_tc:8.2f} s   {t_tc / t_scipy:.2f}x scipy")
-    print(f"  max |eigenvalue difference|         {err:.2e}")
+    print(
+        f"  max |eigenvalue difference|         {err:.2e}   {err / np.abs(ref).max():.1e} relative"
+    )
+    if args.arpack:
+        t0 = time.perf_counter()
+        evals_arpack = _arpack_with_cholespy(L, M, k)
+        t_arpack = time.perf_counter() - t0
+        err = np.abs(np.sort(ref) - evals_arpack).max()
+        print(
+            f"  ARPACK, Cholesky factor (fallback)  {t_arpack:8.2f} s   {t_arpack / t_scipy:.2f}x scipy"
+        )
+        print(f"  max |eigenvalue difference|         {err:.2e}")
 
     t = 1e-3
     B = np.random.default_rng(0).normal(size=(verts.shape[0], 128))

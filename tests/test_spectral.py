@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
 import torch
 import trimesh
 from conftest import dense, kuhn_mesh, load
 
 import torchcotan as tc
+from torchcotan.functional import spectral
+from torchcotan.functional._block_eigs import NotConvergedError, block_eigsh
 
 
 def _sphere(subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -167,3 +172,167 @@ def test_spectral_features_module() -> None:
         layer(evals, evecs, mass[:5])
     with pytest.raises(ValueError, match=r"not both 0"):
         tc.nn.SpectralFeatures(hks=0, wks=0)
+
+
+# ----------------------------------------------------------------------------- the block solver
+def _scipy_pencil(
+    verts: torch.Tensor, faces: torch.Tensor, kind: str = "lumped"
+) -> tuple[scipy.sparse.csr_matrix, scipy.sparse.csr_matrix]:
+    def csr(x: torch.Tensor) -> scipy.sparse.csr_matrix:
+        x = x.coalesce()
+        rows, cols = x.indices().numpy()
+        return scipy.sparse.csr_matrix((x.values().numpy(), (rows, cols)), shape=x.shape)
+
+    return csr(tc.cotan_laplacian(verts, faces)), csr(tc.mass_matrix(verts, faces, kind=kind))
+
+
+def _block_solve(
+    L: scipy.sparse.csr_matrix, M: scipy.sparse.csr_matrix, k: int, **options: object
+) -> tuple[np.ndarray, np.ndarray]:
+    """block_eigsh with a sparse LU of L - sigma M (any factorisation will do)."""
+    sigma = -1e-8 * float(np.median(L.diagonal() / M.diagonal()))
+    lu = scipy.sparse.linalg.splu((L - sigma * M).tocsc())
+    return block_eigsh(L, M, k, sigma, lu.solve, **options)  # type: ignore[arg-type]
+
+
+def _packed_spheres(count: int, subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    parts = [_sphere(subdivisions) for _ in range(count)]
+    packed = tc.pack([(v + 3.0 * i, f) for i, (v, f) in enumerate(parts)])
+    return packed.verts, packed.simplices
+
+
+_BLOCK_CASES = {
+    # k = 30 cuts the l = 5 cluster (eigenvalues 25..35 are l = 5, multiplicity 11)
+    "clustered-sphere": (lambda: _sphere(3), 30, "lumped"),
+    "three-components": (lambda: _packed_spheres(3, 2), 20, "lumped"),
+    # 14 zero eigenvalues and 16 of a 42-fold one, both above the block size
+    "more-components-than-the-block": (lambda: _packed_spheres(14, 1), 30, "lumped"),
+    "jittered-square-full-mass": (lambda: kuhn_mesh(2, k=24, jitter=0.25, seed=1), 24, "full"),
+}
+
+
+@pytest.mark.parametrize("null", [True, False], ids=["null-space-given", "found"])
+@pytest.mark.parametrize("case", list(_BLOCK_CASES))
+def test_block_solver_matches_dense(case: str, null: bool) -> None:
+    make, k, kind = _BLOCK_CASES[case]
+    verts, faces = make()
+    L, M = _scipy_pencil(verts, faces, kind)
+    given = spectral._component_indicators(L, k) if null else None
+    evals, evecs = _block_solve(L, M, k, nullspace=given)
+    Ld, Md = L.toarray(), M.toarray()
+    ref = scipy.linalg.eigh(Ld, Md, eigvals_only=True, subset_by_index=(0, k - 1))
+    assert evals.shape == (k,) and evecs.shape == (L.shape[0], k)
+    assert (np.diff(evals) >= 0).all()
+    np.testing.assert_allclose(evals, ref, rtol=1e-10, atol=1e-10 * ref[-1])
+    np.testing.assert_allclose(evecs.T @ Md @ evecs, np.eye(k), atol=1e-12)
+    # backward errors, residual over (||L|| + |lambda| ||M||) ||phi||: as small as dense eigh's
+    # with the null space given; without, limited to about eps lambda_k / |sigma| (as ARPACK's)
+    res = np.linalg.norm(Ld @ evecs - Md @ evecs * evals, axis=0)
+    size = np.abs(Ld).sum(0).max() + np.abs(evals) * np.abs(Md).sum(0).max()
+    assert (res / (size * np.linalg.norm(evecs, axis=0))).max() < (1e-13 if null else 1e-8)
+    zeros = {"three-components": 3, "more-components-than-the-block": 14}.get(case, 1)
+    assert (np.abs(evals) < 1e-8).sum() == zeros
+
+
+def test_block_solver_when_the_krylov_space_is_exhausted() -> None:
+    # 30 copies of a 3-vertex path: A has 3 distinct eigenvalues, so every block after the
+    # second is dependent and must be refilled; 0 and 1 have multiplicity 30, far above b = 8
+    n, k = 90, 36
+    path = scipy.sparse.csr_matrix(
+        np.array([[1.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 1.0]])
+    )
+    L = scipy.sparse.block_diag([path] * 30).tocsr()
+    masses = np.full(n, 0.5)
+    expected = np.r_[np.zeros(30), np.ones(6)] / 0.5
+    indicators = np.kron(np.eye(30), np.ones((3, 1)))
+    for null in (None, indicators):
+        evals, evecs = _block_solve(
+            L, scipy.sparse.diags(masses).tocsr(), k, max_basis=n - 8, nullspace=null
+        )
+        np.testing.assert_allclose(evals, expected, atol=1e-10)
+        np.testing.assert_allclose(evecs.T @ (masses[:, None] * evecs), np.eye(k), atol=1e-12)
+        res = np.abs(L @ evecs - masses[:, None] * evecs * evals).max()
+        # found, the null space's theta = -1 / sigma = 1e8 limits the others' residuals
+        assert res < (1e-13 if null is not None else 1e-6)
+    # M given as the vector of its diagonal: the same problem
+    sigma = -1e-8 * float(np.median(L.diagonal() / masses))
+    lu = scipy.sparse.linalg.splu((L - sigma * scipy.sparse.diags(masses)).tocsc())
+    e2, _ = block_eigsh(L, masses, k, sigma, lu.solve, max_basis=n - 8, nullspace=indicators)
+    np.testing.assert_allclose(e2, expected, atol=1e-12)
+
+
+def test_block_solver_checks_the_null_space() -> None:
+    verts, faces = _sphere(3)
+    L, M = _scipy_pencil(verts, faces)
+    with pytest.raises(ValueError, match=r"L @ nullspace is not zero"):
+        _block_solve(L, M, 10, nullspace=np.linspace(0.0, 1.0, L.shape[0]))
+    # as many null vectors as pairs wanted: no iteration at all
+    evals, evecs = _block_solve(L, M, 1, nullspace=np.ones(L.shape[0]), max_solves=0)
+    assert abs(float(evals[0])) < 1e-12
+    np.testing.assert_allclose(np.abs(evecs[:, 0]) * np.sqrt(M.diagonal().sum()), 1.0, rtol=1e-12)
+
+
+def test_block_solver_is_deterministic() -> None:
+    verts, faces = _sphere(4)
+    L, M = _scipy_pencil(verts, faces)
+    e1, v1 = _block_solve(L, M, 20)
+    e2, v2 = _block_solve(L, M, 20)
+    assert np.array_equal(e1, e2) and np.array_equal(v1, v2)
+    a1, b1 = tc.laplacian_eigs(verts, faces, k=20)
+    a2, b2 = tc.laplacian_eigs(verts, faces, k=20)
+    assert torch.equal(a1, a2) and torch.equal(b1, b2)
+
+
+def test_block_solver_gives_up_within_its_budget_and_without_room() -> None:
+    verts, faces = _sphere(4)
+    L, M = _scipy_pencil(verts, faces)
+    with pytest.raises(NotConvergedError, match=r"of 30 converged"):
+        _block_solve(L, M, 30, max_solves=16)
+    with pytest.raises(NotConvergedError, match=r"no room"):
+        _block_solve(L, M, 2540)
+
+
+def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    verts, faces = load("spot.obj")
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
+    calls: list[str] = []
+    real_block, real_arpack = spectral.block_eigsh, spectral._arpack
+
+    def block(*args: object, **kwargs: object) -> tuple[np.ndarray, np.ndarray]:
+        calls.append("block")
+        return real_block(*args, **kwargs)  # type: ignore[arg-type]
+
+    def arpack(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        calls.append("arpack")
+        return real_arpack(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(spectral, "block_eigsh", block)
+    monkeypatch.setattr(spectral, "_arpack", arpack)
+    evals, _ = tc.laplacian_eigs(verts, faces, k=12)
+    assert calls == ["block"]
+    np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-10, atol=1e-10)
+    # a budget too small to converge: ARPACK takes over, silently and as accurately
+    monkeypatch.setattr(spectral, "_BLOCK_MAX_SOLVES", 12)
+    calls.clear()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        evals, evecs = tc.laplacian_eigs(verts, faces, k=12)
+    assert calls == ["block", "arpack"]
+    np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-8, atol=1e-9)
+    np.testing.assert_allclose(evecs.numpy().T @ M @ evecs.numpy(), np.eye(12), atol=1e-8)
+
+
+def test_sparse_path_finds_every_copy_of_a_multiple_eigenvalue() -> None:
+    # the icosphere's symmetry keeps exact multiplicities (up to 5) within the l-clusters;
+    # single-vector ARPACK, the previous method, returned 19.8765 here for the fourth of the
+    # four 19.86646s (and, with k = 10 on 41k vertices, 11.997 for the fifth 5.9995)
+    verts, faces = _sphere(4)
+    evals, _ = tc.laplacian_eigs(verts, faces, k=20)
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 19))
+    np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-10, atol=1e-10)

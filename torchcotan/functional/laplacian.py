@@ -168,8 +168,10 @@ def laplacian_eigs(
 ) -> Eigenpairs:
     """The k smallest eigenpairs of the generalized problem ``L phi = lambda M phi``.
 
-    Shift-invert Lanczos (ARPACK) around a small negative shift, with a sparse Cholesky
-    factorisation for the inverse; a dense solver for small meshes or k close to V. Disconnected
+    Shift-invert around a small negative shift with one sparse Cholesky factorisation: a block
+    Krylov-Schur solver (8 right-hand sides per solve, BLAS-3 orthogonalisation, the components'
+    indicators given as the null space), ARPACK as its fallback; a dense solver for small meshes
+    or k close to V. Disconnected
     meshes give one zero eigenvalue per component; vertices with zero mass (unreferenced) are
     left out and get zero in every eigenvector.
 

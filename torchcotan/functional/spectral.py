@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -13,6 +14,7 @@ from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .._checks import check_mass_kind
+from ._block_eigs import NotConvergedError, block_eigsh, single_threaded_blas
 
 if TYPE_CHECKING:
     from ..simplex_mesh import SimplexMesh
@@ -36,10 +38,24 @@ def _pattern_scipy(mesh: SimplexMesh, values: np.ndarray) -> Any:
     )
 
 
+_BLOCK_MAX_SOLVES: int | None = None  # the block solver's budget (None: its default)
+
+
 def _solve_eigenproblem(
     mesh: SimplexMesh, L: np.ndarray, M: np.ndarray, k: int, keep: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """k smallest eigenpairs of (L, M) on the pattern, restricted to the vertices in ``keep``."""
+    """k smallest eigenpairs of (L, M) on the pattern, restricted to the vertices in ``keep``.
+
+    Small problems (or k close to their size) are solved densely. Otherwise ``L - sigma M``,
+    with a small negative sigma, is factored once (sparse Cholesky) and the block Krylov-Schur
+    solver of ``_block_eigs`` runs on ``(L - sigma M)^{-1} M``, 8 right-hand sides per solve;
+    it is given the indicator vectors of the connected components (L's null space) to return
+    as the zero eigenpairs. Where it cannot run (k above about V / 2, too many for its basis)
+    or does not converge within its budget of solves, ARPACK shift-invert with the same
+    factorisation, one right-hand side per solve (the method before the block solver), computes
+    the pairs instead, silently: slower, and unlike the block solver (which finds multiplicities
+    up to 8 for certain) liable to miss copies of a multiple eigenvalue on symmetric meshes.
+    """
     Ls = _pattern_scipy(mesh, L)[keep][:, keep]
     Ms = _pattern_scipy(mesh, M)[keep][:, keep]
     n = Ls.shape[0]
@@ -61,15 +77,44 @@ def _solve_eigenproblem(
         cholespy.MatrixType.CSR,
     )
 
-    def apply_inverse(x: np.ndarray) -> np.ndarray:
-        x = np.ascontiguousarray(x, dtype=np.float64)
-        y = np.empty_like(x)
-        factor.solve(x, y)
-        return y
+    def solve(b: np.ndarray) -> np.ndarray:
+        """(L - sigma M)^{-1} b for b (n,) or (n, r), any memory order."""
+        b = np.ascontiguousarray(b, dtype=np.float64)
+        x = np.empty_like(b)
+        factor.solve(b, x)
+        return x
 
-    op = sla.LinearOperator((n, n), matvec=apply_inverse, dtype=np.float64)
+    try:
+        null = _component_indicators(Ls, k)
+        return block_eigsh(Ls, Ms, k, sigma, solve, max_solves=_BLOCK_MAX_SOLVES, nullspace=null)
+    except NotConvergedError:
+        return _arpack(Ls, Ms, k, sigma, solve)
+
+
+def _component_indicators(Ls: Any, k: int) -> np.ndarray:
+    """(n, min(c, k)): the indicators of the first connected components of the graph of L's
+    nonzero off-diagonal entries, each in L's null space (its rows sum to zero)."""
+    import scipy.sparse.csgraph
+
+    graph = Ls.copy()
+    graph.data = (graph.data != 0).astype(np.float64)
+    graph.eliminate_zeros()
+    count, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    ind = np.zeros((Ls.shape[0], min(count, k)))
+    rows = np.flatnonzero(label < ind.shape[1])
+    ind[rows, label[rows]] = 1.0
+    return ind
+
+
+def _arpack(
+    Ls: Any, Ms: Any, k: int, sigma: float, solve: Callable[[np.ndarray], np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """ARPACK shift-invert Lanczos, ``solve`` applying ``(L - sigma M)^{-1}``: the fallback."""
+    n = Ls.shape[0]
+    op = sla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
     v0 = np.linspace(1.0, 2.0, n)  # deterministic start: the same spectrum every run
-    evals, evecs = sla.eigsh(Ls, k=k, M=Ms, sigma=sigma, OPinv=op, v0=v0, tol=1e-12)
+    with single_threaded_blas():
+        evals, evecs = sla.eigsh(Ls, k=k, M=Ms, sigma=sigma, OPinv=op, v0=v0, tol=1e-12)
     order = np.argsort(evals)
     return evals[order], evecs[:, order]
 
