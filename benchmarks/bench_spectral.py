@@ -24,27 +24,9 @@ import torchcotan as tc
 
 def _arpack_with_cholespy(L: sp.csr_matrix, M: sp.csr_matrix, k: int) -> np.ndarray:
     """laplacian_eigs' fallback (its method before the block solver): ARPACK, one RHS a solve."""
-    import cholespy
+    from torchcotan.functional.spectral import _arpack, shift_invert_solver
 
-    from torchcotan.functional.spectral import _arpack
-
-    sigma = -1e-8 * float(np.median(L.diagonal() / M.diagonal()))
-    A = (L - sigma * M).tocsr()
-    A.sort_indices()
-    factor = cholespy.CholeskySolverD(
-        A.shape[0],
-        A.indptr.astype(np.int32),
-        A.indices.astype(np.int32),
-        A.data,
-        cholespy.MatrixType.CSR,
-    )
-
-    def solve(b: np.ndarray) -> np.ndarray:
-        b = np.ascontiguousarray(b, dtype=np.float64)
-        x = np.empty_like(b)
-        factor.solve(b, x)
-        return x
-
+    sigma, solve = shift_invert_solver(L, M)
     return _arpack(L, M, k, sigma, solve)[0]
 
 

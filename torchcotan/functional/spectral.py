@@ -62,15 +62,25 @@ def _solve_eigenproblem(
     if n <= _DENSE_LIMIT or k >= n - 1:
         evals, evecs = scipy.linalg.eigh(Ls.toarray(), Ms.toarray(), subset_by_index=(0, k - 1))
         return evals, evecs
-    # shift-invert around a small negative sigma: L - sigma M is positive definite (Cholesky)
-    scale = float(np.median(Ls.diagonal() / Ms.diagonal()))
-    sigma = -1e-8 * scale
-    A = (Ls - sigma * Ms).tocsr()
-    A.sort_indices()
+    sigma, solve = shift_invert_solver(Ls, Ms)
+    try:
+        null = _component_indicators(Ls, k)
+        return block_eigsh(Ls, Ms, k, sigma, solve, max_solves=_BLOCK_MAX_SOLVES, nullspace=null)
+    except NotConvergedError:
+        return _arpack(Ls, Ms, k, sigma, solve)
+
+
+def shift_invert_solver(Ls: Any, Ms: Any) -> tuple[float, Callable[[np.ndarray], np.ndarray]]:
+    """``(sigma, solve)``: a small negative shift (1e-8 times the median ``L_ii / M_ii``, so that
+    ``L - sigma M`` is positive definite) and ``solve(b) = (L - sigma M)^{-1} b`` for b (n,) or
+    (n, r), by one sparse Cholesky factorisation (cholespy). Ls, Ms: scipy sparse (n, n)."""
     import cholespy
 
+    sigma = -1e-8 * float(np.median(Ls.diagonal() / Ms.diagonal()))
+    A = (Ls - sigma * Ms).tocsr()
+    A.sort_indices()
     factor = cholespy.CholeskySolverD(
-        n,
+        A.shape[0],
         A.indptr.astype(np.int32),
         A.indices.astype(np.int32),
         A.data.astype(np.float64),
@@ -78,17 +88,12 @@ def _solve_eigenproblem(
     )
 
     def solve(b: np.ndarray) -> np.ndarray:
-        """(L - sigma M)^{-1} b for b (n,) or (n, r), any memory order."""
         b = np.ascontiguousarray(b, dtype=np.float64)
         x = np.empty_like(b)
         factor.solve(b, x)
         return x
 
-    try:
-        null = _component_indicators(Ls, k)
-        return block_eigsh(Ls, Ms, k, sigma, solve, max_solves=_BLOCK_MAX_SOLVES, nullspace=null)
-    except NotConvergedError:
-        return _arpack(Ls, Ms, k, sigma, solve)
+    return sigma, solve
 
 
 def _component_indicators(Ls: Any, k: int) -> np.ndarray:
