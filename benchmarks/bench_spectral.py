@@ -24,10 +24,10 @@ import torchcotan as tc
 
 def _arpack_with_cholespy(L: sp.csr_matrix, M: sp.csr_matrix, k: int) -> np.ndarray:
     """laplacian_eigs' fallback (its method before the block solver): ARPACK, one RHS a solve."""
-    from torchcotan.functional.spectral import _arpack, shift_invert_solver
+    from torchcotan.linalg.eigsh import arpack_eigsh, shift_invert_solver
 
     sigma, solve = shift_invert_solver(L, M)
-    return _arpack(L, M, k, sigma, solve)[0]
+    return arpack_eigsh(L, M, k, sigma, solve)[0]
 
 
 def main() -> None:

@@ -8,8 +8,9 @@ import torch
 from conftest import kuhn_mesh, load, random_simplices
 
 import torchcotan as tc
-from torchcotan.functional import _kernels_numba as nbk
-from torchcotan.functional import _local
+from torchcotan.kernels import _numba_simplex as nbk
+from torchcotan.kernels import numba_cpu
+from torchcotan.kernels.edges import degeneracy_tol
 
 
 def _everything(verts: torch.Tensor, simplices: torch.Tensor) -> list[torch.Tensor]:
@@ -57,8 +58,8 @@ def test_unrolled_kernels_match_generic(name: str, kernel: object) -> None:
     verts, simplices = load(name)
     mesh = tc.SimplexMesh(simplices)
     v, s, pe = verts[None].numpy(), simplices.numpy(), mesh.pair_edges.numpy()
-    pa, pb = _local._np_pairs(mesh.n)
-    tol = _local.degeneracy_tol(torch.float64)
+    pa, pb = numba_cpu._pairs(mesh.n)
+    tol = degeneracy_tol(torch.float64)
     fast = np.zeros((1, 1, mesh.num_edges + 1))
     generic = np.zeros((1, 1, mesh.num_edges + 1))
     kernel(v, s, pe, pa, pb, tol, fast)  # type: ignore[operator]

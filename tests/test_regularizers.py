@@ -7,6 +7,7 @@ import torch
 from conftest import kuhn_mesh, load
 
 import torchcotan as tc
+from torchcotan.functional import regularizers
 
 
 def _pytorch3d_style(verts: torch.Tensor, faces: torch.Tensor, method: str) -> torch.Tensor:
@@ -61,15 +62,18 @@ def test_gradient_modes(method: str) -> None:
     verts = torch.cat([verts, 0.3 * lift], 1)
     mesh = tc.SimplexMesh(faces)
     v = verts.clone().requires_grad_(True)
-    full = tc.functional.regularizers.laplacian_smoothing_loss
-    frozen = tc.functional.regularizers._loss
-    assert torch.autograd.gradcheck(lambda x: full(mesh, x, method, True), (v,))
+    full = tc.laplacian_smoothing_loss
+
+    def frozen(x: torch.Tensor) -> torch.Tensor:  # the loss of x with the operator of verts
+        return regularizers._residual(mesh, x, verts, method).norm(dim=1).mean()
+
+    assert torch.autograd.gradcheck(lambda x: full(x, mesh, method, True), (v,))
     # the default's gradient is that of the loss with the operator frozen at the current positions
-    assert torch.autograd.gradcheck(lambda x: frozen(mesh, x, verts, method, None), (v,))
-    g0 = torch.autograd.grad(full(mesh, v, method), v)[0]
-    torch.testing.assert_close(g0, torch.autograd.grad(frozen(mesh, v, verts, method, None), v)[0])
+    assert torch.autograd.gradcheck(frozen, (v,))
+    g0 = torch.autograd.grad(full(v, mesh, method), v)[0]
+    torch.testing.assert_close(g0, torch.autograd.grad(frozen(v), v)[0])
     # the two modes differ for the cotan variants: one also differentiates the weights
-    g1 = torch.autograd.grad(full(mesh, v, method, True), v)[0]
+    g1 = torch.autograd.grad(full(v, mesh, method, True), v)[0]
     assert torch.allclose(g0, g1) == (method == "uniform")
 
 

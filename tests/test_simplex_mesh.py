@@ -99,7 +99,7 @@ def test_pack_is_block_diagonal(backend: str) -> None:
 
 
 def test_torch_topology_matches_numba() -> None:
-    from torchcotan.functional._assembly import edges_with_torch
+    from torchcotan.kernels import torch_ops
 
     for name in ("spot.obj", "octopus-low.mesh"):
         _, simplices = load(name)
@@ -107,13 +107,15 @@ def test_torch_topology_matches_numba() -> None:
         bad[0, 1] = bad[0, 0]  # with a repeated vertex too
         simplices = torch.cat([simplices, bad])
         mesh = tc.SimplexMesh(simplices)
-        order = tc.simplex_edge_order(mesh.n).numpy()
-        edges, pair_edge, edge_ptr = edges_with_torch(
-            simplices, order[:, 0].copy(), order[:, 1].copy(), mesh.num_verts
-        )
-        assert np.array_equal(edges, mesh.edges.numpy())
-        assert np.array_equal(pair_edge, mesh.pair_edges.numpy())
-        assert np.array_equal(edge_ptr, mesh._edge_ptr.numpy())
+        edges, pair_edge, edge_ptr = torch_ops.unique_edges(simplices, mesh.num_verts)
+        assert torch.equal(edges, mesh.edges)
+        assert torch.equal(pair_edge, mesh.pair_edges)
+        assert torch.equal(edge_ptr, mesh.pattern.layout.edge_ptr)
+        # and the CSR layout built from them by either backend
+        numba_layout = mesh.pattern.layout
+        torch_layout = torch_ops.row_layout(edges, edge_ptr, mesh.num_verts)
+        for a, b in zip(numba_layout, torch_layout, strict=True):
+            assert torch.equal(a, b)
 
 
 def _child(queue) -> None:  # type: ignore[no-untyped-def]

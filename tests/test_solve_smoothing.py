@@ -11,11 +11,11 @@ import trimesh
 from conftest import embed, kuhn_mesh, load
 
 import torchcotan as tc
-from torchcotan.functional.solve import cached_factor
+from torchcotan.linalg.cholesky import cached_factor
 
 
 def _scipy(mesh: tc.SimplexMesh, values: torch.Tensor) -> sp.csr_matrix:
-    rows, cols = mesh._indices
+    rows, cols = mesh.pattern.indices
     V = mesh.num_verts
     return sp.csr_matrix((values.detach().numpy(), (rows.numpy(), cols.numpy())), shape=(V, V))
 
@@ -63,14 +63,14 @@ def test_factor_is_cached_while_values_are_unchanged() -> None:
     values = (
         mesh.cotan_laplacian(verts)
         .values()
-        .index_add(0, mesh._positions[2], mesh.mass_matrix(verts).values())
+        .index_add(0, mesh.pattern.diag_pos, mesh.mass_matrix(verts).values())
     )
-    f1 = cached_factor(mesh, values)
-    assert cached_factor(mesh, values.clone()) is f1
+    f1 = cached_factor(mesh.pattern, values)
+    assert cached_factor(mesh.pattern, values.clone()) is f1
     changed = values.clone()
     changed[0] += 1e-9
-    f2 = cached_factor(mesh, changed)
-    assert f2 is not f1 and cached_factor(mesh, changed) is f2
+    f2 = cached_factor(mesh.pattern, changed)
+    assert f2 is not f1 and cached_factor(mesh.pattern, changed) is f2
     X = mesh.solve(values, torch.ones(mesh.num_verts, dtype=torch.float64))
     np.testing.assert_allclose(_scipy(mesh, values) @ X.numpy(), 1.0, atol=1e-10)
 
@@ -115,9 +115,9 @@ def test_taubin_removes_noise_without_shrinking() -> None:
         )
     )
     mesh = tc.SimplexMesh(faces)
-    taubin = mesh.laplacian_smoothing(noisy, "taubin", iterations=10)
-    laplace = mesh.laplacian_smoothing(
-        noisy, "taubin", iterations=10, taubin_mu=0.0
+    taubin = tc.laplacian_smoothing(noisy, mesh, "taubin", iterations=10)
+    laplace = tc.laplacian_smoothing(
+        noisy, mesh, "taubin", iterations=10, taubin_mu=0.0
     )  # plain lambda steps
     rough = lambda x: float(mesh.dirichlet_energy(verts, x.norm(dim=1, keepdim=True)))  # noqa: E731
     assert rough(taubin) < 0.2 * rough(noisy)
@@ -129,12 +129,12 @@ def test_taubin_removes_noise_without_shrinking() -> None:
 def test_pinned_boundary_stays_put(method: str) -> None:
     verts, faces = load("camelhead.off")
     mesh = tc.SimplexMesh(faces)
-    out = mesh.laplacian_smoothing(verts, method, iterations=2, pinned="boundary")
+    out = tc.laplacian_smoothing(verts, mesh, method, iterations=2, pinned="boundary")
     b = mesh.boundary_vertices
     assert torch.equal(out[b], verts[b])
     assert float((out[~b] - verts[~b]).abs().max()) > 0
     idx = b.nonzero()[:, 0]
-    assert torch.equal(mesh.laplacian_smoothing(verts, method, iterations=2, pinned=idx), out)
+    assert torch.equal(tc.laplacian_smoothing(verts, mesh, method, iterations=2, pinned=idx), out)
 
 
 def test_smoothing_on_tets() -> None:
@@ -146,14 +146,16 @@ def test_smoothing_on_tets() -> None:
     noisy = linear + 0.1 * torch.randn(linear.shape, dtype=linear.dtype, generator=g)
     for method in ("explicit", "implicit", "taubin"):
         # the noise on a field is smoothed away ...
-        out = mesh.laplacian_smoothing(verts, method, iterations=5, X=noisy, pinned="boundary")
+        out = tc.laplacian_smoothing(verts, mesh, method, iterations=5, X=noisy, pinned="boundary")
         before = float(mesh.dirichlet_energy(verts, noisy - linear))
         assert float(mesh.dirichlet_energy(verts, out - linear)) < 0.5 * before
         # ... while, with the boundary held, linear fields (linear precision) and so a flat
         # mesh's own positions stay put
-        kept = mesh.laplacian_smoothing(verts, method, iterations=3, X=linear, pinned="boundary")
+        kept = tc.laplacian_smoothing(
+            verts, mesh, method, iterations=3, X=linear, pinned="boundary"
+        )
         torch.testing.assert_close(kept[interior], linear[interior], atol=1e-12, rtol=0)
-        moved = mesh.laplacian_smoothing(verts, method, iterations=3, pinned="boundary")
+        moved = tc.laplacian_smoothing(verts, mesh, method, iterations=3, pinned="boundary")
         torch.testing.assert_close(moved[interior], verts[interior], atol=1e-12, rtol=0)
 
 
@@ -169,7 +171,7 @@ def test_smoothing_curves_removes_noise() -> None:
     segments = torch.stack([torch.arange(k), (torch.arange(k) + 1) % k], 1)
     mesh = tc.SimplexMesh(segments)
     for method in ("explicit", "implicit", "taubin"):
-        out = mesh.laplacian_smoothing(verts, method, iterations=20)
+        out = tc.laplacian_smoothing(verts, mesh, method, iterations=20)
         assert float(out.norm(dim=1).std()) < 0.6 * float(radius.std()), method
 
 
@@ -180,11 +182,11 @@ def test_smoothing_is_differentiable_in_positions_and_step(method: str) -> None:
     mesh = tc.SimplexMesh(faces)
     v = verts.clone().requires_grad_(True)
     step = torch.tensor(0.05, dtype=torch.float64, requires_grad=True)
-    f = lambda x, s: mesh.laplacian_smoothing(x, method, step=s, iterations=2)  # noqa: E731
+    f = lambda x, s: tc.laplacian_smoothing(x, mesh, method, step=s, iterations=2)  # noqa: E731
     assert torch.autograd.gradcheck(f, (v, step))
-    g = lambda x, s: mesh.laplacian_smoothing(x, method, step=s, iterations=2, rebuild=True)  # noqa: E731
+    g = lambda x, s: tc.laplacian_smoothing(x, mesh, method, step=s, iterations=2, rebuild=True)  # noqa: E731
     assert torch.autograd.gradcheck(g, (v, step))
-    h = lambda x, s: mesh.laplacian_smoothing(x, method, step=s, pinned="boundary")  # noqa: E731
+    h = lambda x, s: tc.laplacian_smoothing(x, mesh, method, step=s, pinned="boundary")  # noqa: E731
     assert torch.autograd.gradcheck(h, (v, step))
 
 

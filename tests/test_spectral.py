@@ -15,8 +15,8 @@ import trimesh
 from conftest import dense, kuhn_mesh, load
 
 import torchcotan as tc
-from torchcotan.functional import spectral
-from torchcotan.functional._block_eigs import NotConvergedError, block_eigsh
+from torchcotan.linalg import eigsh
+from torchcotan.linalg.block_eigs import NotConvergedError, block_eigsh
 
 
 def _sphere(subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,8 +102,10 @@ def test_eigenvalue_gradients_are_exact() -> None:
     verts, faces = _generic_mesh()
     mesh = tc.SimplexMesh(faces)
     v = verts.clone().requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda x: mesh.laplacian_eigs(x, 4).evals, (v,))
-    assert torch.autograd.gradcheck(lambda x: mesh.laplacian_eigs(x, 4, kind="full").evals, (v,))
+    assert torch.autograd.gradcheck(lambda x: tc.laplacian_eigs(x, mesh, 4).evals, (v,))
+    assert torch.autograd.gradcheck(
+        lambda x: tc.laplacian_eigs(x, mesh, 4, kind="full").evals, (v,)
+    )
 
 
 def test_eigenvector_gradients_with_the_full_basis() -> None:
@@ -113,7 +115,7 @@ def test_eigenvector_gradients_with_the_full_basis() -> None:
     V = verts.shape[0]
     v = verts.clone().requires_grad_(True)
     w = torch.linspace(0.5, 1.5, V, dtype=torch.float64)[:, None]
-    f = lambda x: (w * mesh.laplacian_eigs(x, V).evecs[:, 1:5] ** 2).sum(0)  # noqa: E731
+    f = lambda x: (w * tc.laplacian_eigs(x, mesh, V).evecs[:, 1:5] ** 2).sum(0)  # noqa: E731
     assert torch.autograd.gradcheck(f, (v,))
 
 
@@ -133,7 +135,7 @@ def test_default_times_and_scale_invariance() -> None:
     verts, faces = load("spot.obj")
     e1, v1 = tc.laplacian_eigs(verts, faces, k=20)
     e2, v2 = tc.laplacian_eigs(2.5 * verts, faces, k=20)
-    times = tc.functional.spectral.default_times(e1, 5)
+    times = tc.functional.default_times(e1, 5)
     assert math.isclose(float(times[0]), 4 * math.log(10) / float(e1[-1]), rel_tol=1e-12)
     assert math.isclose(float(times[-1]), 4 * math.log(10) / float(e1[1]), rel_tol=1e-12)
     m1, m2 = tc.mass_matrix(verts, faces).values(), tc.mass_matrix(2.5 * verts, faces).values()
@@ -217,7 +219,7 @@ def test_block_solver_matches_dense(case: str, null: bool) -> None:
     make, k, kind = _BLOCK_CASES[case]
     verts, faces = make()
     L, M = _scipy_pencil(verts, faces, kind)
-    given = spectral._component_indicators(L, k) if null else None
+    given = eigsh.component_indicators(L, k) if null else None
     evals, evecs = _block_solve(L, M, k, nullspace=given)
     Ld, Md = L.toarray(), M.toarray()
     ref = scipy.linalg.eigh(Ld, Md, eigvals_only=True, subset_by_index=(0, k - 1))
@@ -300,7 +302,7 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
     M = dense(tc.mass_matrix(verts, faces))
     ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
     calls: list[str] = []
-    real_block, real_arpack = spectral.block_eigsh, spectral._arpack
+    real_block, real_arpack = eigsh.block_eigsh, eigsh.arpack_eigsh
 
     def block(*args: object, **kwargs: object) -> tuple[np.ndarray, np.ndarray]:
         calls.append("block")
@@ -310,13 +312,13 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
         calls.append("arpack")
         return real_arpack(*args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(spectral, "block_eigsh", block)
-    monkeypatch.setattr(spectral, "_arpack", arpack)
+    monkeypatch.setattr(eigsh, "block_eigsh", block)
+    monkeypatch.setattr(eigsh, "arpack_eigsh", arpack)
     evals, _ = tc.laplacian_eigs(verts, faces, k=12)
     assert calls == ["block"]
     np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-10, atol=1e-10)
     # a budget too small to converge: ARPACK takes over, silently and as accurately
-    monkeypatch.setattr(spectral, "_BLOCK_MAX_SOLVES", 12)
+    monkeypatch.setattr(eigsh, "BLOCK_MAX_SOLVES", 12)
     calls.clear()
     with warnings.catch_warnings():
         warnings.simplefilter("error")

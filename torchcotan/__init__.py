@@ -1,6 +1,7 @@
 """torchcotan: the n-dimensional cotangent Laplacian for PyTorch.
 
 L is positive semidefinite (``L_ij = -w_ij``, ``L_ii = sum_j w_ij``); libigl's ``cotmatrix`` is -L.
+Conventions and formulas: ``docs/MATH.md``.
 """
 
 from . import nn
@@ -18,17 +19,17 @@ from .functional import (
     laplacian_smoothing,
     laplacian_smoothing_loss,
     mass_matrix,
-    simplex_edge_order,
     simplex_volumes,
     solve_shifted,
     squared_edge_lengths,
     wave_kernel_signature,
 )
+from .kernels.edges import simplex_edge_order
 from .operators import Operators, compute_operators
 from .packing import PackedMeshes, pack
 from .simplex_mesh import SimplexMesh
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "Eigenpairs",

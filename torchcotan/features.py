@@ -39,7 +39,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from .functional.spectral import default_times, heat_kernel_signature, wave_kernel_signature
+from .functional.signatures import (
+    default_energies,
+    default_times,
+    heat_kernel_signature,
+    wave_kernel_signature,
+)
 from .io import MESH_SUFFIXES, load_mesh
 from .operators import Operators, compute_operators
 
@@ -104,12 +109,7 @@ def features_from_operators(
         out["hks"] = heat_kernel_signature(ops.evals, ops.evecs, times, mass=mass)
         out["hks_times"] = times
     if wks:
-        pos = ops.evals[ops.evals > 1e-8 * float(ops.evals.abs().max())]
-        if pos.numel() < 1:
-            raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
-        lo, hi = float(pos.log().min()), float(pos.log().max())
-        energies = torch.linspace(lo, hi, wks, dtype=torch.float64)
-        sigma = 7 * (hi - lo) / wks if hi > lo else 1.0
+        energies, sigma = default_energies(ops.evals, wks)
         out["wks"] = wave_kernel_signature(ops.evals, ops.evecs, energies, sigma, mass=mass)
         out["wks_energies"], out["wks_sigma"] = energies, np.float64(sigma)
     return {

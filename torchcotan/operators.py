@@ -19,13 +19,14 @@ import torch
 from torch import Tensor
 
 from ._checks import check_mass_kind
-from .functional.pattern import SparsityPattern
+from .functional.spectral import laplacian_eigs
+from .linalg.pattern import SparsityPattern
 from .simplex_mesh import SimplexMesh
 
-_CACHE_VERSION = "torchcotan-operators-1"
+_CACHE_VERSION = "torchcotan-operators-2"
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Operators:
     """Precomputed operators of one mesh.
 
@@ -48,12 +49,20 @@ class Operators:
         return int(self.mass.shape[0])
 
     @property
+    def k(self) -> int:
+        """The number of eigenpairs."""
+        return int(self.evals.shape[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"Operators(num_verts={self.num_verts}, nnz={self.pattern.nnz}, k={self.k}, "
+            f"dtype={self.mass.dtype}, device={self.mass.device})"
+        )
+
+    @property
     def L(self) -> Tensor:
         """L as a coalesced sparse COO tensor (V, V)."""
-        V = self.num_verts
-        return torch.sparse_coo_tensor(
-            self.pattern.indices, self.L_values, (V, V), is_coalesced=True, check_invariants=False
-        )
+        return self.pattern.sparse(self.L_values)
 
     def to(
         self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
@@ -68,24 +77,19 @@ class Operators:
 
     def state(self) -> dict[str, Tensor | int]:
         """Plain tensors, for ``torch.save`` (``Operators.from_state`` inverts it)."""
-        p = self.pattern
         return {
             "mass": self.mass,
             "L_values": self.L_values,
             "evals": self.evals,
             "evecs": self.evecs,
-            "row_ptr": p.row_ptr,
-            "indices": p.indices,
-            "diag_pos": p.diag_pos,
-            "num_verts": p.num_verts,
+            "edges": self.pattern.edges,
+            "num_verts": self.pattern.num_verts,
         }
 
     @staticmethod
     def from_state(state: dict[str, Tensor | int]) -> Operators:
         tensors = {k: v for k, v in state.items() if isinstance(v, Tensor)}
-        pattern = SparsityPattern(
-            int(state["num_verts"]), tensors["row_ptr"], tensors["indices"], tensors["diag_pos"]
-        )
+        pattern = SparsityPattern.from_edges(tensors["edges"], int(state["num_verts"]))
         return Operators(
             tensors["mass"], tensors["L_values"], pattern, tensors["evals"], tensors["evecs"]
         )
@@ -136,16 +140,16 @@ def compute_operators(
         if path.is_file():
             try:
                 state = torch.load(path, weights_only=True)
-            except (RuntimeError, EOFError, OSError, pickle.UnpicklingError) as err:
+            except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, KeyError):
                 raise ValueError(
-                    f"cannot read the operator cache file {str(path)!r} (delete it to recompute): {err}"
-                ) from err
+                    f"cannot read the operator cache file {str(path)!r} (delete it to recompute): "
+                    "it is damaged or was written by another version of torchcotan"
+                ) from None
             return Operators.from_state(state).to(device=verts.device)
     with torch.no_grad():
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
-        L_values = mesh.cotan_laplacian(verts).values()
-        mass = mesh.mass_matrix(verts).values()
-        evals, evecs = mesh.laplacian_eigs(verts, k, kind=kind)
+        L_values, mass = mesh.operator_values(verts)
+        evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)
     ops = Operators(mass, L_values, mesh.pattern, evals, evecs)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ from ._checks import check_simplices
 from .simplex_mesh import SimplexMesh
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class PackedMeshes:
     """Several meshes as one: their operators are block diagonal in the packed vertex order.
 
@@ -28,6 +28,13 @@ class PackedMeshes:
     vert_to_mesh: Tensor
     num_verts: tuple[int, ...]
     num_simplices: tuple[int, ...]
+
+    def __repr__(self) -> str:
+        return (
+            f"PackedMeshes(meshes={len(self.num_verts)}, num_verts={sum(self.num_verts)}, "
+            f"num_simplices={sum(self.num_simplices)}, n={self.simplices.shape[1] - 1}, "
+            f"m={self.verts.shape[1]}, dtype={self.verts.dtype}, device={self.verts.device})"
+        )
 
     @property
     def vert_offsets(self) -> Tensor:

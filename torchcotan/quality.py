@@ -5,13 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-import scipy.sparse as sp
 import torch
-from scipy.sparse.csgraph import connected_components
 from torch import Tensor
 
 from .simplex_mesh import SimplexMesh
+from .topology import simplex_facets, vertex_components
 
 SLIVER_DEGREES = 5.0  # simplices whose smallest dihedral angle is below this count as slivers
 
@@ -80,15 +78,10 @@ def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = Non
         vol = mesh.simplex_volumes(verts).double()
         w = mesh.cotan_weights(verts).double()
     V = mesh.num_verts
-    edges = mesh.edges.cpu().numpy()
-    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(V, V))
-    referenced = np.zeros(V, dtype=bool)
-    referenced[mesh.simplices.cpu().numpy().reshape(-1)] = True
-    _, labels = connected_components(graph, directed=False)
-    components = len(np.unique(labels[referenced]))
-    k = mesh.n + 1
-    facets = torch.cat([mesh.simplices[:, [j for j in range(k) if j != i]] for i in range(k)])
-    _, shared = torch.unique(facets.sort(dim=1).values, dim=0, return_counts=True)
+    components, _ = vertex_components(mesh.simplices, V)
+    referenced = torch.zeros(V, dtype=torch.bool)
+    referenced[mesh.simplices.reshape(-1).cpu()] = True
+    shared = simplex_facets(mesh.simplices).counts
     good = vol > 0
     lo = hi = math.nan
     slivers = 0

@@ -14,7 +14,10 @@ import os
 from typing import Any
 
 import numpy as np
+import torch
 from torch import Tensor
+
+from .topology import simplex_facets
 
 FIELDS = ("hks:I", "wks:I", "evec:I", "mean-curvature", "mass", "x", "y", "z")
 
@@ -26,12 +29,12 @@ def _np(t: Tensor | np.ndarray) -> np.ndarray:
 def _oriented_boundary(simp: np.ndarray, verts: np.ndarray) -> np.ndarray:
     """Boundary triangles of a tet mesh, oriented with normals pointing out of their tet."""
     k = simp.shape[1]
-    faces = np.concatenate([np.delete(simp, i, axis=1) for i in range(k)])
-    opposite = np.concatenate([simp[:, i] for i in range(k)])
-    key = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    once = counts[inverse.reshape(-1)] == 1
-    faces, opposite = faces[once], opposite[once]
+    facets = simplex_facets(torch.from_numpy(simp))
+    once = (facets.counts == 1)[facets.of_simplex].numpy()  # (S, k): facet opposite a is boundary
+    s_idx, a_idx = np.nonzero(once)
+    others = np.array([[j for j in range(k) if j != a] for a in range(k)])
+    faces = simp[s_idx[:, None], others[a_idx]]
+    opposite = simp[s_idx, a_idx]
     a, b, c = (verts[faces[:, i]] for i in range(3))
     normal = np.cross(b - a, c - a)
     inward = np.einsum("ij,ij->i", normal, verts[opposite] - a) > 0
@@ -86,7 +89,7 @@ def field_values(
     """(V,) values of a named field: ``hks:I`` / ``wks:I`` (I-th of 16 default times/energies,
     scale invariant), ``evec:I`` (I-th eigenfunction), ``mean-curvature`` (``|L x| / (2 M)``),
     ``mass``, ``x``, ``y``, ``z``. The spectral ones need evals, evecs and mass."""
-    from .functional.spectral import heat_kernel_signature, wave_kernel_signature
+    from .functional.signatures import heat_kernel_signature, wave_kernel_signature
     from .simplex_mesh import SimplexMesh
 
     name, _, index = spec.partition(":")

@@ -1,29 +1,37 @@
-"""``SimplexMesh``: the connectivity of an n-simplicial mesh, computed once, values recomputed fast."""
+"""``SimplexMesh``: the connectivity of an n-simplicial mesh, computed once; values recomputed fast.
+
+This layer holds topology and values only (weights, volumes, L, mass matrices, products, solves on
+L's pattern); the algorithms built on it (smoothing, spectra, diffusion, regularizers) live in
+``torchcotan.functional`` and take a ``SimplexMesh`` wherever they take simplices.
+"""
 
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import NamedTuple
 
-import numba
-import numpy as np
 import torch
 from torch import Tensor
 
 from . import _backend
-from ._checks import (
-    check_field,
-    check_mass_kind,
-    check_simplices,
-    check_sq_lengths,
-    check_verts,
-)
-from .functional import _local, smoothing, spectral
-from .functional import _topology_numba as topo
-from .functional._assembly import ApplyLaplacian, assemble, edges_with_torch, matrix_positions
-from .functional.edges import simplex_edge_order, squared_edge_lengths_unchecked
-from .functional.pattern import SparsityPattern
-from .functional.solve import spd_solve
+from ._checks import check_field, check_mass_kind, check_simplices, check_sq_lengths, check_verts
+from .kernels import autograd as ka
+from .kernels.edges import degeneracy_tol, squared_edge_lengths_unchecked
+from .linalg.cholesky import spd_solve
+from .linalg.pattern import SparsityPattern
+from .topology import boundary_facets
+
+
+class OperatorValues(NamedTuple):
+    """L and M of one geometry on a mesh's pattern (see ``SimplexMesh.operator_values``).
+
+    Attributes:
+        L: (nnz,) values of the cotan Laplacian L (positive semidefinite) on ``pattern``.
+        mass: (V,) lumped masses, or (nnz,) values of the full mass matrix on ``pattern``.
+    """
+
+    L: Tensor
+    mass: Tensor
 
 
 class SimplexMesh:
@@ -33,13 +41,14 @@ class SimplexMesh:
     them, and the layout of the coalesced sparse matrices; its methods then only compute values
     from vertex positions (or squared edge lengths). This is the fast path for training loops and
     optimisation with fixed connectivity; the functional API (``torchcotan.cotan_laplacian`` ...)
-    builds one internally.
+    builds one internally and accepts one in place of ``simplices``.
 
-    Conventions (MATH.md): the stiffness matrix L is positive semidefinite, ``L_ij = -w_ij`` on each
-    edge and ``L_ii = sum_j w_ij``, with ``w_ij = 1/(n(n-1)) sum_{s ∋ ij} vol(s_ij) cot(theta_ij)``
-    (n >= 2; ``1/2 (cot alpha + cot beta)`` for triangles) and ``w_ij = 1 / l_ij`` for n = 1.
-    libigl's ``cotmatrix`` is ``-L``. Simplices whose relative volume is at rounding level
-    (degenerate: zero volume, repeated vertex) contribute zero weight, zero mass, zero gradient.
+    Conventions (``docs/MATH.md``): the stiffness matrix L is positive semidefinite,
+    ``L_ij = -w_ij`` on each edge and ``L_ii = sum_j w_ij``, with
+    ``w_ij = 1/(n(n-1)) sum_{s ∋ ij} vol(s_ij) cot(theta_ij)`` (n >= 2; ``1/2 (cot alpha +
+    cot beta)`` for triangles) and ``w_ij = 1 / l_ij`` for n = 1. libigl's ``cotmatrix`` is ``-L``.
+    Simplices whose relative volume is at rounding level (degenerate: zero volume, repeated
+    vertex) contribute zero weight, zero mass, zero gradient.
 
     Args:
         simplices: (S, n + 1) integer vertex indices, n >= 1 (int64; int32 accepted).
@@ -63,28 +72,13 @@ class SimplexMesh:
             num_verts if num_verts is not None else (int(cpu.max()) + 1 if S else 0)
         )
         self.num_simplices: int = S
-        pa, pb = (np.ascontiguousarray(c) for c in simplex_edge_order(self.n).numpy().T)
-        if _backend.numba_parallel_ok():
-            edges, pair_edge, edge_ptr = topo.build_edges(
-                cpu.numpy(), pa, pb, self.num_verts, numba.get_num_threads()
-            )
-        else:
-            edges, pair_edge, edge_ptr = edges_with_torch(cpu, pa, pb, self.num_verts)
-        lower_ptr, lower_edge, row_ptr, indices = topo.build_rows(edges, edge_ptr, self.num_verts)
+        edges, pair_edge, edge_ptr = _backend.select(cpu).unique_edges(cpu, self.num_verts)
         dev = simp.device
         self.simplices: Tensor = simp
-        self.edges: Tensor = torch.from_numpy(edges).to(dev)
-        self.pair_edges: Tensor = torch.from_numpy(pair_edge).to(dev)
+        self.pattern = SparsityPattern.from_edges(edges, self.num_verts, edge_ptr, device=dev)
+        self.edges: Tensor = self.pattern.edges
+        self.pair_edges: Tensor = pair_edge.to(dev)
         self.num_edges: int = int(edges.shape[0])
-        self._edge_ptr = torch.from_numpy(edge_ptr)
-        self._lower_ptr = torch.from_numpy(lower_ptr)
-        self._lower_edge = torch.from_numpy(lower_edge)
-        self._row_ptr = torch.from_numpy(row_ptr)
-        self._indices = torch.from_numpy(indices).to(dev)
-        self._positions = matrix_positions(edges, edge_ptr, lower_ptr, lower_edge, row_ptr, dev)
-        self.pattern = SparsityPattern(
-            self.num_verts, self._row_ptr, self._indices, self._positions[2]
-        )
 
     @property
     def device(self) -> torch.device:
@@ -102,37 +96,46 @@ class SimplexMesh:
         )
 
     # ----------------------------------------------------------------------------- values
-    def _verts(self, verts: Tensor) -> tuple[Tensor, bool]:
+    def check_verts(self, verts: Tensor) -> tuple[Tensor, bool]:
+        """Validate positions for this mesh: (B, V, m) contiguous and whether a batch was given.
+
+        The one check of every method (shape, dtype, finiteness: one host synchronisation)."""
         v, batched = check_verts(verts, self.num_verts, self.n)
         if v.device != self.device:
             raise ValueError(f"verts are on {v.device} but the mesh is on {self.device}")
         return v.contiguous(), batched
 
+    def _weights(self, v: Tensor) -> Tensor:
+        return ka.EdgeWeights.apply(
+            v, self.simplices, self.pair_edges, self.num_edges, degeneracy_tol(v.dtype)
+        )
+
+    def _volumes(self, v: Tensor) -> Tensor:
+        return ka.SimplexVolumes.apply(v, self.simplices, degeneracy_tol(v.dtype))
+
     def simplex_volumes(self, verts: Tensor) -> Tensor:
         """n-volume of each simplex, (S,) or (B, S); differentiable, backward the note's eq. (1)."""
-        v, batched = self._verts(verts)
-        vol = _local.SimplexVolumes.apply(v, self.simplices, _local.degeneracy_tol(v.dtype))
+        v, batched = self.check_verts(verts)
+        vol = self._volumes(v)
         return vol if batched else vol[0]
 
     def squared_edge_lengths(self, verts: Tensor) -> Tensor:
         """Squared length of each local edge, (S, P) or (B, S, P), in ``simplex_edge_order(n)``."""
-        v, batched = self._verts(verts)
+        v, batched = self.check_verts(verts)
         sq = squared_edge_lengths_unchecked(v, self.simplices)
         return sq if batched else sq[0]
 
     def cotan_weights(self, verts: Tensor) -> Tensor:
         """Cotan weight of each edge in ``self.edges``, (E,) or (B, E); differentiable."""
-        v, batched = self._verts(verts)
-        w = _local.EdgeWeights.apply(
-            v, self.simplices, self.pair_edges, self.num_edges, _local.degeneracy_tol(v.dtype)
-        )
+        v, batched = self.check_verts(verts)
+        w = self._weights(v)
         return w if batched else w[0]
 
     def cotan_weights_intrinsic(self, sq_lengths: Tensor) -> Tensor:
         """Cotan edge weights (E,) or (B, E) from squared edge lengths (S, P) or (B, S, P) alone."""
         sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
         sq = sq.contiguous()
-        local = _local.IntrinsicPairWeights.apply(sq, self.n, _local.degeneracy_tol(sq.dtype))
+        local = ka.IntrinsicPairWeights.apply(sq, self.n, degeneracy_tol(sq.dtype))
         B = local.shape[0]
         w = local.new_zeros((B, self.num_edges + 1))
         w = w.index_add(1, self.pair_edges.reshape(-1), local.reshape(B, -1))[:, : self.num_edges]
@@ -141,15 +144,12 @@ class SimplexMesh:
     def simplex_volumes_intrinsic(self, sq_lengths: Tensor) -> Tensor:
         """n-volumes (S,) or (B, S) from squared edge lengths; differentiable."""
         sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
-        vol = _local.IntrinsicVolumes.apply(
-            sq.contiguous(), self.n, _local.degeneracy_tol(sq.dtype)
-        )
+        vol = ka.IntrinsicVolumes.apply(sq.contiguous(), self.n, degeneracy_tol(sq.dtype))
         return vol if batched else vol[0]
 
     def cotan_laplacian(self, verts: Tensor) -> Tensor:
         """Cotan stiffness matrix L (positive semidefinite), sparse COO (V, V) or (B, V, V)."""
-        w = self.cotan_weights(verts)
-        return self.laplacian_from_weights(w)
+        return self.laplacian_from_weights(self.cotan_weights(verts))
 
     def cotan_laplacian_intrinsic(self, sq_lengths: Tensor) -> Tensor:
         """L from squared edge lengths alone, sparse COO (V, V) or (B, V, V)."""
@@ -171,8 +171,26 @@ class SimplexMesh:
                 f"weights must have shape ({self.num_edges},) or (B, {self.num_edges}), "
                 f"got {tuple(weights.shape)}"
             )
-        values = assemble(self, w, None, sign=-1.0)
-        return self._sparse(values, batched)
+        values = self.pattern.laplacian_values(w)
+        return self.pattern.sparse(values if batched else values[0])
+
+    def _lumped(self, vol: Tensor) -> Tensor:
+        k = self.n + 1
+        per_vertex = vol.repeat_interleave(k, dim=1) / k
+        out = vol.new_zeros((vol.shape[0], self.num_verts))
+        return out.index_add(1, self.simplices.reshape(-1), per_vertex)
+
+    def _full_mass_values(self, vol: Tensor) -> Tensor:
+        B, k = vol.shape[0], self.n + 1
+        scale = 1.0 / (k * (k + 1))
+        diag = vol.new_zeros((B, self.num_verts)).index_add(
+            1, self.simplices.reshape(-1), vol.repeat_interleave(k, dim=1) * (2 * scale)
+        )
+        P = self.pair_edges.shape[1]
+        off = vol.new_zeros((B, self.num_edges + 1)).index_add(
+            1, self.pair_edges.reshape(-1), (vol * scale).repeat_interleave(P, dim=1)
+        )[:, : self.num_edges]
+        return self.pattern.assemble(off, diag, sign=1.0)
 
     def mass_matrix(self, verts: Tensor, kind: str = "lumped") -> Tensor:
         """Mass matrix M, sparse COO (V, V) or (B, V, V); differentiable with respect to verts.
@@ -182,87 +200,101 @@ class SimplexMesh:
         summed over simplices, with the sparsity pattern of L.
         """
         kind = check_mass_kind(kind)
-        vol = self.simplex_volumes(verts)
-        batched = vol.ndim == 2
-        vol = vol if batched else vol.unsqueeze(0)
-        B, k = vol.shape[0], self.n + 1
-        flat = self.simplices.reshape(-1)
-        per_vertex = vol.repeat_interleave(k, dim=1)
+        v, batched = self.check_verts(verts)
+        vol = self._volumes(v)
         if kind == "lumped":
-            diag = vol.new_zeros((B, self.num_verts)).index_add(1, flat, per_vertex / k)
-            idx = torch.arange(self.num_verts, device=self.device)
-            return self._sparse_diagonal(diag, idx, batched)
-        scale = 1.0 / (k * (k + 1))
-        diag = vol.new_zeros((B, self.num_verts)).index_add(1, flat, per_vertex * (2 * scale))
-        P = self.pair_edges.shape[1]
-        off = vol.new_zeros((B, self.num_edges + 1)).index_add(
-            1, self.pair_edges.reshape(-1), (vol * scale).repeat_interleave(P, dim=1)
-        )[:, : self.num_edges]
-        return self._sparse(assemble(self, off.contiguous(), diag, sign=1.0), batched)
+            diag = self._lumped(vol)
+            return self.pattern.sparse_diagonal(diag if batched else diag[0])
+        values = self._full_mass_values(vol)
+        return self.pattern.sparse(values if batched else values[0])
+
+    def operator_values(self, verts: Tensor, kind: str = "lumped") -> OperatorValues:
+        """L's values (nnz,) on ``pattern`` and the mass, from one check of verts (V, m).
+
+        ``kind="lumped"`` gives the masses (V,), ``"full"`` the full mass matrix's values (nnz,).
+        This is what the algorithms of ``torchcotan.functional`` build on; differentiable.
+        """
+        kind = check_mass_kind(kind)
+        v, batched = self.check_verts(verts)
+        if batched:
+            raise ValueError(f"verts must have shape (V, m) here, got {tuple(verts.shape)}")
+        L = self.pattern.laplacian_values(self._weights(v))[0]
+        vol = self._volumes(v)
+        mass = self._lumped(vol)[0] if kind == "lumped" else self._full_mass_values(vol)[0]
+        return OperatorValues(L, mass)
 
     def apply_laplacian(self, verts: Tensor, X: Tensor) -> Tensor:
         """L @ X for X (V, C) or (B, V, C), without forming L's gradient as a dense V x V matrix.
 
         Differentiable with respect to verts and X; memory O(E C) forward and backward.
         """
-        w = self.cotan_weights(verts)
-        wb = w if w.ndim == 2 else w.unsqueeze(0)
-        Xb, x_batched = check_field(X, self.num_verts, wb.shape[0])
-        if Xb.device != wb.device:
-            raise ValueError(f"X is on {Xb.device} but verts are on {wb.device}")
-        Y = ApplyLaplacian.apply(wb, Xb.to(wb.dtype), self)
-        return Y if (w.ndim == 2 or x_batched) else Y[0]
+        v, batched = self.check_verts(verts)
+        w = self._weights(v)
+        Xb, x_batched = check_field(X, self.num_verts, w.shape[0])
+        if Xb.device != w.device:
+            raise ValueError(f"X is on {Xb.device} but verts are on {w.device}")
+        Y = self.pattern.laplacian_matmul(w, Xb)
+        return Y if (batched or x_batched) else Y[0]
 
     def dirichlet_energy(self, verts: Tensor, X: Tensor) -> Tensor:
         """1/2 tr(X^T L X) = 1/2 sum_edges w_ij |x_i - x_j|^2; a scalar, or (B,) for batches."""
-        w = self.cotan_weights(verts)
-        wb = w if w.ndim == 2 else w.unsqueeze(0)
-        Xb, x_batched = check_field(X, self.num_verts, wb.shape[0])
+        v, batched = self.check_verts(verts)
+        w = self._weights(v)
+        Xb, x_batched = check_field(X, self.num_verts, w.shape[0])
         d = Xb.index_select(1, self.edges[:, 0]) - Xb.index_select(1, self.edges[:, 1])
-        energy = 0.5 * (wb * (d * d).sum(-1)).sum(-1)
-        return energy if (w.ndim == 2 or x_batched) else energy[0]
+        energy = 0.5 * (w * (d * d).sum(-1)).sum(-1)
+        return energy if (batched or x_batched) else energy[0]
 
+    # ----------------------------------------------------------------------------- solves
     def solve(self, values: Tensor, B: Tensor) -> Tensor:
-        """Solve A X = B for an SPD matrix with ``values`` (nnz,) on this mesh's pattern of L.
+        """Solve ``A X = B`` for the SPD matrix A with ``values`` on this mesh's pattern of L.
 
-        Sparse Cholesky, cached while the values are unchanged; differentiable w.r.t. values and B.
+        Sparse Cholesky (cholespy / CHOLMOD), the factorisation cached on ``self.pattern`` and
+        reused while the values are unchanged (checked exactly); differentiable with respect to
+        values and B (gradients on the pattern only, no dense matrix).
+
+        Args:
+            values: (nnz,) entries of A in the order of ``mesh.pattern.indices`` (the order of
+                ``mesh.cotan_laplacian(verts).values()``), e.g. ``M + t L``; float32 or float64.
+            B: (V,) or (V, C) right-hand sides.
+
+        Returns:
+            X, with the shape, dtype and device of B.
+
+        Raises:
+            ValueError: A is not positive definite (a zero diagonal entry names the vertex).
         """
-        return spd_solve(self, values, B)
+        return spd_solve(self.pattern, values, B)
+
+    def shifted_values(self, verts: Tensor, t: float | Tensor, kind: str = "lumped") -> Tensor:
+        """Values (nnz,) of ``M + t L`` on the pattern (differentiable w.r.t. verts and t)."""
+        L, mass = self.operator_values(verts, kind)
+        values = t * L
+        return values + mass if kind == "full" else self.pattern.add_diagonal(values, mass)
 
     def solve_shifted(
         self, verts: Tensor, B: Tensor, t: float | Tensor, kind: str = "lumped"
     ) -> Tensor:
-        """Solve ``(M + t L) X = B``; differentiable w.r.t. verts, t and B (see ``solve_shifted``)."""
-        return smoothing.solve_shifted(self, verts, B, t, kind)
+        """Solve ``(M + t L) X = B`` (t > 0), differentiable w.r.t. verts, t and B.
 
-    def laplacian_smoothing(
-        self, verts: Tensor, method: str = "implicit", **options: Any
-    ) -> Tensor:
-        """Explicit, implicit or Taubin smoothing; see ``torchcotan.laplacian_smoothing``."""
-        return smoothing.laplacian_smoothing(self, verts, method, **options)
+        The sparse Cholesky factorisation is cached and reused while verts and t are unchanged
+        (many right-hand sides, the backward pass, repeated calls).
 
-    def laplacian_eigs(
-        self, verts: Tensor, k: int, kind: str = "lumped", degenerate_gap: float = 1e-9
-    ) -> spectral.Eigenpairs:
-        """The k smallest eigenpairs of ``L phi = lambda M phi``; see ``torchcotan.laplacian_eigs``."""
-        v, batched = self._verts(verts)
-        if batched:
-            raise ValueError(
-                f"laplacian_eigs takes verts of shape (V, m), got {tuple(verts.shape)}"
-            )
-        return spectral.laplacian_eigs(self, v[0], k, kind, degenerate_gap)
+        Shapes: verts (V, m), B (V,) or (V, C) -> like B.
+        """
+        if isinstance(t, Tensor) and t.numel() != 1:
+            raise ValueError(f"t must be a scalar, got shape {tuple(t.shape)}")
+        value = float(t.detach()) if isinstance(t, Tensor) else float(t)
+        if value <= 0:
+            raise ValueError(f"t must be positive (M + t L is then positive definite), got {value}")
+        values = self.shifted_values(verts, t, kind)
+        return spd_solve(self.pattern, values, B, slot=f"shifted-{kind}")
 
     # ----------------------------------------------------------------------------- topology
     @functools.cached_property
     def boundary_faces(self) -> Tensor:
         """(F, n) sorted vertex indices of the (n-1)-faces that belong to exactly one simplex."""
-        k = self.n + 1
-        faces = torch.cat(
-            [self.simplices[:, [j for j in range(k) if j != i]] for i in range(k)], dim=0
-        )
-        faces = faces.sort(dim=1).values
-        uniq, counts = torch.unique(faces, dim=0, return_counts=True)
-        return uniq[counts == 1]
+        return boundary_facets(self.simplices)
 
     @functools.cached_property
     def boundary_vertices(self) -> Tensor:
@@ -270,38 +302,3 @@ class SimplexMesh:
         mask = torch.zeros(self.num_verts, dtype=torch.bool, device=self.device)
         mask[self.boundary_faces.reshape(-1)] = True
         return mask
-
-    # ----------------------------------------------------------------------------- sparse
-    def _batched_indices(self, B: int) -> Tensor:
-        if B == 1:
-            return torch.cat([self._indices.new_zeros((1, self.nnz)), self._indices])
-        b = torch.arange(B, device=self.device).repeat_interleave(self.nnz)
-        return torch.cat([b[None], self._indices.repeat(1, B)])
-
-    def _sparse(self, values: Tensor, batched: bool) -> Tensor:
-        V = self.num_verts
-        if not batched:
-            return torch.sparse_coo_tensor(
-                self._indices, values[0], (V, V), is_coalesced=True, check_invariants=False
-            )
-        B = values.shape[0]
-        return torch.sparse_coo_tensor(
-            self._batched_indices(B),
-            values.reshape(-1),
-            (B, V, V),
-            is_coalesced=True,
-            check_invariants=False,
-        )
-
-    def _sparse_diagonal(self, diag: Tensor, idx: Tensor, batched: bool) -> Tensor:
-        V = self.num_verts
-        if not batched:
-            return torch.sparse_coo_tensor(
-                torch.stack([idx, idx]), diag[0], (V, V), is_coalesced=True, check_invariants=False
-            )
-        B = diag.shape[0]
-        b = torch.arange(B, device=self.device).repeat_interleave(V)
-        ind = torch.stack([b, idx.repeat(B), idx.repeat(B)])
-        return torch.sparse_coo_tensor(
-            ind, diag.reshape(-1), (B, V, V), is_coalesced=True, check_invariants=False
-        )

@@ -1,6 +1,10 @@
-"""Pure functions on tensors: cotan weights, Laplacians, mass matrices, volumes, energies."""
+"""The public functions: per-simplex operators, spectra, signatures, smoothing, diffusion, losses.
 
-from .edges import simplex_edge_order
+Every function that takes ``(verts, simplices)`` also takes a ``SimplexMesh`` in place of
+``simplices``, which reuses its connectivity.
+"""
+
+from .diffusion import diffuse, implicit_diffusion, spectral_diffusion
 from .laplacian import (
     apply_laplacian,
     cotan_laplacian,
@@ -8,15 +12,20 @@ from .laplacian import (
     cotan_weights,
     cotan_weights_intrinsic,
     dirichlet_energy,
-    laplacian_eigs,
-    laplacian_smoothing,
-    laplacian_smoothing_loss,
     mass_matrix,
     simplex_volumes,
     solve_shifted,
     squared_edge_lengths,
 )
-from .spectral import Eigenpairs, heat_kernel_signature, wave_kernel_signature
+from .regularizers import laplacian_smoothing_loss
+from .signatures import (
+    default_energies,
+    default_times,
+    heat_kernel_signature,
+    wave_kernel_signature,
+)
+from .smoothing import laplacian_smoothing
+from .spectral import Eigenpairs, laplacian_eigs
 
 __all__ = [
     "Eigenpairs",
@@ -25,15 +34,19 @@ __all__ = [
     "cotan_laplacian_intrinsic",
     "cotan_weights",
     "cotan_weights_intrinsic",
+    "default_energies",
+    "default_times",
+    "diffuse",
     "dirichlet_energy",
     "heat_kernel_signature",
+    "implicit_diffusion",
     "laplacian_eigs",
     "laplacian_smoothing",
     "laplacian_smoothing_loss",
     "mass_matrix",
-    "simplex_edge_order",
     "simplex_volumes",
     "solve_shifted",
+    "spectral_diffusion",
     "squared_edge_lengths",
     "wave_kernel_signature",
 ]

@@ -7,7 +7,8 @@ from typing import TYPE_CHECKING
 import torch
 from torch import Tensor
 
-from .solve import CholeskyFactor, cached_factor, spd_solve
+from ..linalg.cholesky import CholeskyFactor, cached_factor, spd_solve
+from .signatures import heat_decay
 
 if TYPE_CHECKING:
     from ..operators import Operators
@@ -28,15 +29,14 @@ def _check(x: Tensor, t: Tensor, ops: Operators) -> None:
 
 def spectral_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
     """``Phi exp(-Lambda t_c) Phi^T M x_c`` per channel c: heat flow for time t_c, truncated to
-    the k eigenpairs of ``ops``.
+    the k eigenpairs of ``ops`` (decays below eps^2 are dropped, see ``heat_decay``).
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
     """
     _check(x, t, ops)
     evecs = ops.evecs.to(x.dtype)
     coefs = evecs.T @ (ops.mass.to(x.dtype)[:, None] * x)  # (..., k, C)
-    decay = torch.exp(-ops.evals.to(x.dtype)[:, None] * t[None, :])
-    return evecs @ (decay * coefs)
+    return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
 
 
 def implicit_diffusion(
@@ -56,9 +56,7 @@ def implicit_diffusion(
     """
     _check(x, t, ops)
     mass = ops.mass.to(x.dtype)
-    m_on_pattern = torch.zeros_like(ops.L_values, dtype=x.dtype).index_add(
-        0, ops.pattern.diag_pos, mass
-    )
+    m_on_pattern = ops.pattern.diagonal_values(mass)
     L = ops.L_values.to(x.dtype)
     rhs = mass[:, None] * x
     flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
@@ -72,7 +70,7 @@ def implicit_diffusion(
         factor = (
             cached_factor(ops.pattern, values, slot)
             if keep
-            else CholeskyFactor(ops.pattern, values)
+            else CholeskyFactor.on_pattern(ops.pattern, values)
         )
         block = flat[..., channels]
         shape = block.shape

@@ -1,50 +1,42 @@
-"""Laplacian smoothing (explicit, implicit, Taubin) and shifted solves ``(M + t L) X = B``."""
+"""Laplacian smoothing of positions or fields: explicit, implicit (mean-curvature flow), Taubin."""
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
-from .._checks import check_field, check_mass_kind
-from .solve import spd_solve
-
-if TYPE_CHECKING:
-    from ..simplex_mesh import SimplexMesh
+from .._checks import check_field
+from ..linalg.cholesky import spd_solve
+from ..simplex_mesh import OperatorValues, SimplexMesh
+from ._mesh import as_mesh
 
 _METHODS = ("explicit", "implicit", "taubin")
 
 
-def shifted_values(
-    mesh: SimplexMesh, verts: Tensor, t: float | Tensor, kind: str = "lumped"
+def default_step(
+    mesh: SimplexMesh, verts: Tensor, method: str, values: OperatorValues | None = None
 ) -> Tensor:
-    """Values (nnz,) of ``M + t L`` on the mesh's pattern (differentiable w.r.t. verts and t)."""
-    check_mass_kind(kind)
-    L = mesh.cotan_laplacian(verts)
-    values = t * L.values()
-    if kind == "full":
-        return values + mesh.mass_matrix(verts, "full").values()
-    diag = mesh.mass_matrix(verts, "lumped").values()
-    return values.index_add(0, mesh.pattern.diag_pos, diag)
+    """The scale-aware default step of ``laplacian_smoothing``, differentiable w.r.t. verts.
 
+    ``values``: ``mesh.operator_values(verts)`` when the caller has them already.
 
-def solve_shifted(
-    mesh: SimplexMesh, verts: Tensor, B: Tensor, t: float | Tensor, kind: str = "lumped"
-) -> Tensor:
-    """Solve ``(M + t L) X = B`` (t > 0), differentiable w.r.t. verts, t and B.
-
-    The sparse Cholesky factorisation is cached on ``mesh`` and reused while verts and t are
-    unchanged (many right-hand sides, the backward pass, repeated calls).
-
-    Shapes: verts (V, m), B (V,) or (V, C) -> like B.
+    - ``"explicit"``: ``0.5 / max_i (L_ii / M_ii)``. Forward Euler is stable for steps below
+      ``2 / lambda_max(M^{-1} L)``, and Gershgorin bounds ``lambda_max <= 2 max_i L_ii / M_ii``,
+      so this is half the largest step that is stable on every mesh. It has units of time (the
+      mesh's length squared) but is set by the worst-shaped, smallest simplex: on a mesh with one
+      needle an explicit step barely moves the rest (use "implicit" for large steps).
+    - ``"implicit"``: the mean squared edge length, one edge's worth of diffusion per step
+      (backward Euler is stable for every step).
+    - ``"taubin"``: ``0.5``, dimensionless, on the normalised operator ``D^{-1} L``.
     """
-    if isinstance(t, Tensor) and t.numel() != 1:
-        raise ValueError(f"t must be a scalar, got shape {tuple(t.shape)}")
-    value = float(t.detach()) if isinstance(t, Tensor) else float(t)
-    if value <= 0:
-        raise ValueError(f"t must be positive (M + t L is then positive definite), got {value}")
-    return spd_solve(mesh, shifted_values(mesh, verts, t, kind), B, slot=f"shifted-{kind}")
+    if method == "taubin":
+        return torch.tensor(0.5, dtype=verts.dtype, device=verts.device)
+    if method == "implicit":
+        e = mesh.edges
+        return (verts[e[:, 0]] - verts[e[:, 1]]).pow(2).sum(-1).mean()
+    L, M = mesh.operator_values(verts) if values is None else values
+    ratio = torch.where(M > 0, mesh.pattern.diagonal(L) / M.clamp_min(torch.finfo(M.dtype).tiny), 0)
+    return 0.5 / ratio.max().clamp_min(torch.finfo(M.dtype).tiny)
 
 
 def _pinned_mask(
@@ -71,28 +63,9 @@ def _pinned_mask(
     return mask
 
 
-def default_step(mesh: SimplexMesh, verts: Tensor, method: str) -> Tensor:
-    """The scale-aware default step size of ``laplacian_smoothing``.
-
-    explicit: ``0.5 / max_i (L_ii / M_ii)``, half the stability bound of forward Euler (units of
-    time, so it follows the mesh's scale); implicit: the mean squared edge length, one edge's worth
-    of diffusion per step; taubin: ``0.5`` (dimensionless, on the normalised operator).
-    """
-    with torch.no_grad():
-        if method == "taubin":
-            return torch.tensor(0.5, dtype=verts.dtype, device=verts.device)
-        if method == "implicit":
-            e = mesh.edges
-            return (verts[e[:, 0]] - verts[e[:, 1]]).pow(2).sum(-1).mean()
-        L = mesh.cotan_laplacian(verts).values()[mesh.pattern.diag_pos]
-        M = mesh.mass_matrix(verts).values()
-        ratio = torch.where(M > 0, L / M.clamp_min(torch.finfo(M.dtype).tiny), 0.0)
-        return 0.5 / ratio.max().clamp_min(torch.finfo(M.dtype).tiny)
-
-
 def laplacian_smoothing(
-    mesh: SimplexMesh,
     verts: Tensor,
+    simplices: Tensor | SimplexMesh,
     method: str = "implicit",
     *,
     step: float | Tensor | None = None,
@@ -109,11 +82,14 @@ def laplacian_smoothing(
     - ``"taubin"``: alternating ``x <- x - step D^{-1} L x`` and ``x <- x - mu D^{-1} L x``
       (D = diag L: the weighted neighbour average), shrink-free for ``mu < -step``.
 
+    Vertices with no simplex (zero mass, no edges) keep their values in every method.
+
     Args:
-        mesh: connectivity (any simplex dimension: curves, surfaces, tets).
         verts: (V, m) positions defining L and M; differentiable.
+        simplices: (S, n + 1) connectivity, any simplex dimension (or a ``SimplexMesh``).
         method: "explicit", "implicit" or "taubin".
-        step: step size; default ``default_step(...)`` (scale-aware). A tensor is differentiable.
+        step: step size; default ``default_step(mesh, verts, method)`` (scale-aware, see there),
+            which is itself differentiated with respect to verts. A tensor is differentiable.
         iterations: number of steps (Taubin: lambda/mu pairs).
         taubin_mu: Taubin's negative second factor.
         rebuild: recompute L and M from the current positions at every step (only when X is the
@@ -128,35 +104,30 @@ def laplacian_smoothing(
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
     if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
         raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
+    mesh = as_mesh(verts, simplices)
     if verts.ndim != 2:
         raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")
-    field = verts if X is None else check_field(X, mesh.num_verts, None)[0][0]
     if rebuild and X is not None:
         raise ValueError("rebuild=True smooths the positions themselves: pass X=None")
-    t = default_step(mesh, verts, method) if step is None else step
+    L, M = operators = mesh.operator_values(verts)  # checks verts once
+    field = verts if X is None else check_field(X, mesh.num_verts, None)[0][0]
+    t = default_step(mesh, verts, method, operators) if step is None else step
     mask = _pinned_mask(mesh, pinned, verts.device)
-    x, geometry = field, verts
-    Lv, M = _geometry_operators(mesh, geometry)
+    x = field
     for _ in range(iterations):
         if method == "implicit":
-            new = _implicit_step(mesh, Lv, M, x, t, mask)
+            new = _implicit_step(mesh, L, M, x, t, mask)
         elif method == "explicit":
-            new = x - t * _divide(mesh.pattern.matvec(Lv, x), M)
+            new = x - t * _divide(mesh.pattern.matvec(L, x), M)
         else:
-            D = Lv[mesh.pattern.diag_pos]
-            half = x - t * _divide(mesh.pattern.matvec(Lv, x), D)
+            D = mesh.pattern.diagonal(L)
+            half = x - t * _divide(mesh.pattern.matvec(L, x), D)
             half = half if mask is None else torch.where(mask[:, None], field, half)
-            new = half - taubin_mu * _divide(mesh.pattern.matvec(Lv, half), D)
+            new = half - taubin_mu * _divide(mesh.pattern.matvec(L, half), D)
         x = new if mask is None else torch.where(mask[:, None], field, new)
         if rebuild:
-            geometry = x
-            Lv, M = _geometry_operators(mesh, geometry)
+            L, M = mesh.operator_values(x)
     return x
-
-
-def _geometry_operators(mesh: SimplexMesh, verts: Tensor) -> tuple[Tensor, Tensor]:
-    """L's values (nnz,) on the pattern and the lumped masses (V,): once per geometry."""
-    return mesh.cotan_laplacian(verts).values(), mesh.mass_matrix(verts).values()
 
 
 def _divide(y: Tensor, d: Tensor) -> Tensor:
@@ -166,18 +137,19 @@ def _divide(y: Tensor, d: Tensor) -> Tensor:
 
 
 def _implicit_step(
-    mesh: SimplexMesh, Lv: Tensor, M: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
+    mesh: SimplexMesh, L: Tensor, M: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
 ) -> Tensor:
-    values = (t * Lv).index_add(0, mesh.pattern.diag_pos, M)
-    rhs = M[:, None] * x
+    pattern = mesh.pattern
+    isolated = (M <= 0) & (pattern.diagonal(L) == 0)  # no simplex: the row of M + t L is zero
+    values = pattern.add_diagonal(t * L, M + isolated.to(M.dtype))
+    rhs = torch.where(isolated[:, None], x, M[:, None] * x)
     if mask is None:
-        return spd_solve(mesh, values, rhs, slot="smoothing")
+        return spd_solve(pattern, values, rhs, slot="smoothing")
     # Dirichlet: pinned rows and columns become identity, their known values move to the right
-    rows, cols = mesh.pattern.indices
+    rows, cols = pattern.indices
     fixed = mask.to(values.dtype)
-    rhs = rhs - mesh.pattern.matvec(values * fixed[cols] * (1 - fixed[rows]), x * fixed[:, None])
+    rhs = rhs - pattern.matvec(values * fixed[cols] * (1 - fixed[rows]), x * fixed[:, None])
     keep = (1 - fixed[rows]) * (1 - fixed[cols])
-    values = values * keep
-    values = values.index_add(0, mesh.pattern.diag_pos, fixed)
+    values = pattern.add_diagonal(values * keep, fixed)
     rhs = torch.where(mask[:, None], x, rhs)
-    return spd_solve(mesh, values, rhs, slot="smoothing-pinned")
+    return spd_solve(pattern, values, rhs, slot="smoothing-pinned")

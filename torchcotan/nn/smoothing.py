@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
-if TYPE_CHECKING:
-    from ..simplex_mesh import SimplexMesh
+from ..functional.smoothing import laplacian_smoothing
+from ..simplex_mesh import SimplexMesh
 
 
 class LaplacianSmoothing(nn.Module):
@@ -51,8 +50,9 @@ class LaplacianSmoothing(nn.Module):
         step = self.current_step()
         if isinstance(step, Tensor):
             step = step.to(verts.dtype)
-        return mesh.laplacian_smoothing(
+        return laplacian_smoothing(
             verts,
+            mesh,
             self.method,
             step=step,
             iterations=self.iterations,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..functional.spectral import heat_kernel_signature, wave_kernel_signature
+from ..functional.signatures import heat_kernel_signature, wave_kernel_signature
 
 
 class SpectralFeatures(nn.Module):

@@ -1,4 +1,4 @@
-"""The local edge order of an n-simplex and squared edge lengths."""
+"""The local edge order of an n-simplex, squared edge lengths and the degeneracy rule."""
 
 from __future__ import annotations
 
@@ -42,6 +42,16 @@ def pair_index_table(n: int) -> tuple[tuple[int, ...], ...]:
 
 
 def squared_edge_lengths_unchecked(verts: Tensor, simplices: Tensor) -> Tensor:
+    """(..., S, P) squared lengths of the local edges, in ``simplex_edge_order(n)``."""
     order = simplex_edge_order(simplices.shape[1] - 1).to(simplices.device)
     d = verts[..., simplices[:, order[:, 1]], :] - verts[..., simplices[:, order[:, 0]], :]
     return (d * d).sum(-1)
+
+
+def degeneracy_tol(dtype: torch.dtype) -> float:
+    """Relative volume ``sqrt(det G) / prod |e_a|`` at or below which a simplex is degenerate.
+
+    Degenerate simplices (zero volume, a repeated vertex, collinear or coplanar corners up to
+    rounding in the input's precision) get zero volume, zero weights and a zero gradient.
+    """
+    return 8.0 * torch.finfo(dtype).eps

@@ -1,4 +1,4 @@
-"""Mesh connectivity in O(S) passes, compiled with numba: unique edges and the CSR layout of L.
+"""Sparse kernels compiled with numba: unique edges and the CSR layout in O(S), assembly, L @ X.
 
 ``torch.unique`` sorts all S * n(n+1)/2 local pairs (0.3 s for a million tetrahedra on two cores);
 a bucket pass over the lower endpoint followed by a tiny sort per vertex does the same work in a
@@ -101,10 +101,11 @@ def build_edges(simp, pa, pb, V, nthreads):  # type: ignore[no-untyped-def]
 
 @nb.njit(cache=True)
 def build_rows(edges, edge_ptr, V):  # type: ignore[no-untyped-def]
-    """Row layout of the symmetric matrix with the edges' pattern plus the diagonal.
+    """Row layout of the symmetric matrix with the edges' pattern plus the diagonal (serial).
 
     Returns lower_ptr (V + 1) and lower_edge (E) (the edges (j, i), j < i, of row i, sorted by j),
-    row_ptr (V + 1) and the coalesced COO indices (2, 2E + V)."""
+    row_ptr (V + 1), the column of every entry (2E + V), and the positions of every edge's upper
+    and lower entry and of every diagonal entry (see ``RowLayout``)."""
     E = edges.shape[0]
     lower_count = np.zeros(V + 1, dtype=np.int64)
     for e in range(E):
@@ -120,21 +121,25 @@ def build_rows(edges, edge_ptr, V):  # type: ignore[no-untyped-def]
     for i in range(V + 1):
         row_ptr[i] = lower_ptr[i] + edge_ptr[i] + i
     nnz = 2 * E + V
-    indices = np.empty((2, nnz), dtype=np.int64)
+    cols = np.empty(nnz, dtype=np.int64)
+    upper_pos = np.empty(E, dtype=np.int64)
+    lower_pos = np.empty(E, dtype=np.int64)
+    diag_pos = np.empty(V, dtype=np.int64)
     for i in range(V):
         pos = row_ptr[i]
         for t in range(lower_ptr[i], lower_ptr[i + 1]):
-            indices[0, pos] = i
-            indices[1, pos] = edges[lower_edge[t], 0]
+            e = lower_edge[t]
+            cols[pos] = edges[e, 0]
+            lower_pos[e] = pos
             pos += 1
-        indices[0, pos] = i
-        indices[1, pos] = i
+        cols[pos] = i
+        diag_pos[i] = pos
         pos += 1
         for e in range(edge_ptr[i], edge_ptr[i + 1]):
-            indices[0, pos] = i
-            indices[1, pos] = edges[e, 1]
+            cols[pos] = edges[e, 1]
+            upper_pos[e] = pos
             pos += 1
-    return lower_ptr, lower_edge, row_ptr, indices
+    return lower_ptr, lower_edge, row_ptr, cols, upper_pos, lower_pos, diag_pos
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)

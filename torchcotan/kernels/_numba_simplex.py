@@ -1,10 +1,10 @@
-"""Fused per-simplex kernels for the CPU, compiled with numba.
+"""Fused per-simplex kernels for the CPU, compiled with numba (the numba backend's inner loops).
 
-Every kernel loops over simplices and does, for one simplex, exactly what ``_kernels_torch`` does
+Every kernel loops over simplices and does, for one simplex, exactly what ``torch_ops`` does
 for a whole batch with tensor ops; the two are tested against each other. Local work is always
 done in float64, whatever the input dtype, which is what keeps float32 slivers accurate.
 
-Conventions shared by all kernels (see MATH.md):
+Conventions shared by all kernels (see docs/MATH.md):
 - a simplex has k = n + 1 vertices p_0..p_n; ``E`` holds the rows e_a = p_{a+1} - p_0 (n x m);
 - ``E^T = Q R`` (modified Gram-Schmidt), so ``G = E E^T = R^T R``;
 - ``U = R^{-1}``; the rows t_a of ``U`` satisfy g_a . g_b = t_a . t_b for the barycentric

@@ -1,20 +1,36 @@
-"""Per-simplex kernels written with batched torch ops: any device, any floating dtype.
+"""The torch backend: every kernel written with batched torch ops, for any device and dtype.
 
-These mirror ``_kernels_numba`` step for step (same modified Gram-Schmidt, same Cholesky, same
-degeneracy rule) so that the two agree to rounding; the numba kernels are the fast path on the CPU,
-these are the path everywhere else. Local work is done in float64 (the inputs' precision is kept
-for the outputs), which is what keeps float32 slivers accurate. Conventions: see the docstring of
-``_kernels_numba``. Shapes: verts (B, V, m), simplices (S, k = n + 1), squared lengths (B, S, P).
+The per-simplex kernels mirror ``_numba_simplex`` step for step (same modified Gram-Schmidt, same
+Cholesky, same degeneracy rule) so that the two backends agree to rounding; numba is the fast path
+on the CPU, these run everywhere else (CUDA, bfloat16, processes forked after numba's pool
+started). Local work is done in float64 and the outputs take the inputs' dtype, which keeps
+float32 slivers accurate. Conventions: ``docs/MATH.md`` and the docstring of ``_numba_simplex``.
+Shapes: verts (B, V, m), simplices (S, k = n + 1), squared lengths (B, S, P), P = n(n+1)/2.
+The interface is documented in ``torchcotan/kernels/__init__.py``.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 from torch import Tensor
 
 from .edges import pair_index_table, simplex_edge_order
+from .layout import RowLayout
+
+TAKES = "tensors of any floating dtype on any device"
+FORK_SAFE = True
+
+
+def supports(t: Tensor) -> bool:
+    return True
+
+
+def started() -> bool:
+    return False
+
 
 _WORK = torch.float64
 
@@ -79,7 +95,9 @@ def _gram_bar(T: Tensor, vol: Tensor, wbar: Tensor, pa: Tensor, pb: Tensor) -> T
     return vol[..., None, None] * (0.5 * cbar[..., None, None] * A - A @ Kbar @ A)
 
 
-def weights_forward(verts: Tensor, simplices: Tensor, tol: float) -> tuple[Tensor, Tensor]:
+def _pair_weights_and_volumes(
+    verts: Tensor, simplices: Tensor, tol: float
+) -> tuple[Tensor, Tensor]:
     n = simplices.shape[1] - 1
     pa, pb = _pairs(n, verts.device)
     E = _edge_rows(verts, simplices)
@@ -89,13 +107,13 @@ def weights_forward(verts: Tensor, simplices: Tensor, tol: float) -> tuple[Tenso
     return w.to(verts.dtype), vol.to(verts.dtype)
 
 
-def volumes_forward(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
+def volumes(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
     n = simplices.shape[1] - 1
     _, sqrtdet, valid = _qr(_edge_rows(verts, simplices), tol)
     return torch.where(valid, sqrtdet / math.factorial(n), 0.0).to(verts.dtype)
 
 
-def weights_backward(verts: Tensor, simplices: Tensor, tol: float, wbar: Tensor) -> Tensor:
+def _local_weights_backward(verts: Tensor, simplices: Tensor, tol: float, wbar: Tensor) -> Tensor:
     """Per-simplex vertex gradients (B, S, k, m)."""
     n = simplices.shape[1] - 1
     pa, pb = _pairs(n, verts.device)
@@ -109,7 +127,7 @@ def weights_backward(verts: Tensor, simplices: Tensor, tol: float, wbar: Tensor)
     return torch.where(valid[..., None, None], pbar, 0.0).to(verts.dtype)
 
 
-def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tensor) -> Tensor:
+def _local_volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tensor) -> Tensor:
     """The note's eq. (1): grad_{p_a} V = sum_b w_ab (p_a - p_b), times volbar; (B, S, k, m)."""
     n = simplices.shape[1] - 1
     pa, pb = _pairs(n, verts.device)
@@ -160,7 +178,7 @@ def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, T
     return R, sqrtdet, status
 
 
-def intrinsic_forward(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
+def intrinsic(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     pa, pb = _pairs(n, sq.device)
     R, sqrtdet, status = _cholesky_from_sq_lengths(sq.to(_WORK), n, tol)
     valid = status == 0
@@ -183,3 +201,98 @@ def intrinsic_backward(sq: Tensor, n: int, tol: float, wbar: Tensor) -> Tensor:
         for j in range(i + 1, n):
             out[..., pidx[i + 1][j + 1]] = -0.5 * (Gbar[..., i, j] + Gbar[..., j, i])
     return torch.where(valid[..., None], out, 0.0).to(sq.dtype)
+
+
+# ----------------------------------------------------------------------------- the interface
+def _scatter_to_verts(local: Tensor, simplices: Tensor, num_verts: int) -> Tensor:
+    """Sum per-simplex vertex gradients (B, S, k, m) into (B, V, m)."""
+    B, S, k, m = local.shape
+    out = local.new_zeros((B, num_verts, m))
+    return out.index_add_(1, simplices.reshape(-1), local.reshape(B, S * k, m))
+
+
+def edge_weights(
+    verts: Tensor, simplices: Tensor, pair_edge: Tensor, num_edges: int, tol: float
+) -> Tensor:
+    w, _ = _pair_weights_and_volumes(verts, simplices, tol)
+    B = verts.shape[0]
+    out = w.new_zeros((B, num_edges + 1))
+    out.index_add_(1, pair_edge.reshape(-1), w.reshape(B, -1))
+    return out[:, :num_edges]
+
+
+def edge_weights_backward(
+    verts: Tensor, simplices: Tensor, pair_edge: Tensor, tol: float, wbar: Tensor
+) -> Tensor:
+    wbar = torch.cat([wbar, wbar.new_zeros((wbar.shape[0], 1))], dim=1)  # the dropped-pair slot
+    local = _local_weights_backward(verts, simplices, tol, wbar[:, pair_edge])
+    return _scatter_to_verts(local, simplices, verts.shape[1])
+
+
+def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tensor) -> Tensor:
+    local = _local_volumes_backward(verts, simplices, tol, volbar)
+    return _scatter_to_verts(local, simplices, verts.shape[1])
+
+
+def unique_edges(simplices: Tensor, num_verts: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The unique edges by sorting (``torch.unique``): the same edges, order and pair map as
+    the numba backend's bucket pass."""
+    order = simplex_edge_order(simplices.shape[1] - 1).to(simplices.device)
+    a, b = simplices[:, order[:, 0]], simplices[:, order[:, 1]]
+    V = num_verts
+    lo, hi = torch.minimum(a, b), torch.maximum(a, b)
+    key = torch.where(lo == hi, V * V, lo * V + hi)  # a repeated vertex sorts last and is dropped
+    uniq, inverse = torch.unique(key.reshape(-1), sorted=True, return_inverse=True)
+    uniq = uniq[uniq < V * V]
+    edges = torch.stack([uniq // V, uniq % V], dim=1) if V else uniq.new_zeros((0, 2))
+    counts = torch.bincount(edges[:, 0], minlength=V)
+    edge_ptr = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+    return edges, inverse.reshape(a.shape).contiguous(), edge_ptr
+
+
+def row_layout(edges: Tensor, edge_ptr: Tensor, num_verts: int) -> RowLayout:
+    V, E = num_verts, edges.shape[0]
+    lo, hi = edges[:, 0], edges[:, 1]
+    lower_count = torch.bincount(hi, minlength=V)
+    lower_ptr = torch.cat([lower_count.new_zeros(1), lower_count.cumsum(0)])
+    lower_edge = torch.sort(hi, stable=True).indices  # edges come sorted by lo: rows by column
+    arange_v = torch.arange(V + 1, dtype=torch.int64)
+    row_ptr = lower_ptr + edge_ptr + arange_v
+    diag_pos = row_ptr[:-1] + lower_count
+    e = torch.arange(E, dtype=torch.int64)
+    upper_pos = diag_pos[lo] + 1 + (e - edge_ptr[lo])
+    lower_pos = torch.empty(E, dtype=torch.int64)
+    rows = torch.repeat_interleave(arange_v[:-1], lower_count)
+    lower_pos[lower_edge] = row_ptr[rows] + (e - lower_ptr[rows])
+    cols = torch.empty(2 * E + V, dtype=torch.int64)
+    cols[upper_pos], cols[lower_pos], cols[diag_pos] = hi, lo, arange_v[:-1]
+    return RowLayout(edge_ptr, lower_ptr, lower_edge, row_ptr, cols, upper_pos, lower_pos, diag_pos)
+
+
+def assemble(
+    layout: RowLayout, edges: Tensor, off: Tensor, diag: Tensor | None, sign: float
+) -> Tensor:
+    upper, lower, diag_pos = (
+        t.to(off.device) for t in (layout.upper_pos, layout.lower_pos, layout.diag_pos)
+    )
+    if diag is None:
+        V = diag_pos.shape[0]
+        diag = off.new_zeros((off.shape[0], V))
+        diag = diag.index_add(1, edges[:, 0], off).index_add(1, edges[:, 1], off)
+    vals = off.new_zeros((off.shape[0], 2 * off.shape[1] + diag_pos.shape[0]))
+    vals = vals.index_copy(1, upper, sign * off).index_copy(1, lower, sign * off)
+    return vals.index_copy(1, diag_pos, diag)
+
+
+def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
+    V = layout.diag_pos.shape[0]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")
+        A = torch.sparse_csr_tensor(
+            layout.row_ptr.to(values.device),
+            layout.cols.to(values.device),
+            values,
+            (V, V),
+            check_invariants=False,
+        )
+    return A @ X.to(values.dtype)

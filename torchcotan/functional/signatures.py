@@ -1,0 +1,125 @@
+"""Heat and wave kernel signatures from an eigenbasis, their default times and energies, and the
+heat decay ``exp(-lambda t)`` shared with spectral diffusion."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+
+def positive_eigenvalues(evals: Tensor) -> Tensor:
+    """(k,) bool: the eigenvalues above ``1e-8 max |lambda|`` (the others count as zero)."""
+    tol = 1e-8 * float(evals.detach().abs().max()) if evals.numel() else 0.0
+    return evals > tol
+
+
+def heat_decay(evals: Tensor, t: Tensor) -> Tensor:
+    """``exp(-lambda_k t_j)``, (k, T), with decays below ``eps^2`` of the dtype set to zero.
+
+    Those terms cannot change any sum of the result's precision, and in float32 the exponential
+    of values between about 87 and 103 is a denormal number, which makes the products that follow
+    tens of times slower on x86 CPUs; the clamp keeps them out (without touching global settings
+    such as ``torch.set_flush_denormal``).
+    """
+    decay = torch.exp(-evals[:, None] * t[None, :])
+    return torch.where(decay >= torch.finfo(decay.dtype).eps ** 2, decay, 0.0)
+
+
+def default_times(evals: Tensor, count: int) -> Tensor:
+    """``count`` log-spaced times from ``4 ln 10 / lambda_max`` to ``4 ln 10 / lambda_1``
+    (lambda_1 the smallest non-zero eigenvalue): the usual HKS times (Sun et al. 2009)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"the number of times must be a positive int, got {count!r}")
+    pos = evals[positive_eigenvalues(evals)].detach()
+    if pos.numel() < 1:
+        raise ValueError("the heat kernel signature needs at least one non-zero eigenvalue")
+    lo, hi = 4 * math.log(10) / float(pos.max()), 4 * math.log(10) / float(pos.min())
+    return torch.logspace(
+        math.log10(lo), math.log10(hi), count, dtype=evals.dtype, device=evals.device
+    )
+
+
+def default_energies(evals: Tensor, count: int) -> tuple[Tensor, float]:
+    """``(energies, sigma)`` of the usual WKS (Aubry et al. 2011): ``count`` log-energies evenly
+    spread over ``[log lambda_1, log lambda_max]`` (non-zero eigenvalues) and the band width
+    ``sigma = 7 (e_max - e_min) / count`` (1 when all non-zero eigenvalues are equal)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ValueError(f"the number of energies must be a positive int, got {count!r}")
+    pos = evals[positive_eigenvalues(evals)].detach()
+    if pos.numel() < 1:
+        raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
+    lo, hi = float(pos.log().min()), float(pos.log().max())
+    energies = torch.linspace(lo, hi, count, dtype=evals.dtype, device=evals.device)
+    return energies, (7 * (hi - lo) / count if hi > lo else 1.0)
+
+
+def _total_mass(mass: Tensor, evecs: Tensor) -> Tensor:
+    if mass.shape != evecs.shape[:1]:
+        raise ValueError(f"mass must have shape ({evecs.shape[0]},), got {tuple(mass.shape)}")
+    return mass.to(evecs).sum()
+
+
+def heat_kernel_signature(
+    evals: Tensor,
+    evecs: Tensor,
+    times: Tensor | int = 16,
+    mass: Tensor | None = None,
+) -> Tensor:
+    """HKS(x, t) = sum_k exp(-lambda_k t) phi_k(x)^2.
+
+    Args:
+        evals: (k,) eigenvalues, ascending; evecs: (V, k) M-orthonormal eigenvectors.
+        times: (T,) diffusion times, or a count T for ``default_times(evals, T)``.
+        mass: (V,) lumped vertex masses; when given, the signature is made scale invariant:
+            multiplied by the total mass and divided by the heat trace ``sum_k exp(-lambda_k t)``
+            (with the default times, a uniformly scaled shape then has the same signature).
+
+    Returns:
+        (V, T) signatures, differentiable w.r.t. evals and evecs.
+    """
+    t = default_times(evals, times) if isinstance(times, int) else times.to(evals)
+    decay = heat_decay(evals, t)  # (k, T)
+    hks = (evecs * evecs) @ decay
+    if mass is not None:
+        hks = hks * (_total_mass(mass, evecs) / decay.sum(0, keepdim=True))
+    return hks
+
+
+def wave_kernel_signature(
+    evals: Tensor,
+    evecs: Tensor,
+    energies: Tensor | int = 16,
+    sigma: float | None = None,
+    mass: Tensor | None = None,
+) -> Tensor:
+    """WKS(x, e) = sum_k phi_k(x)^2 g_e(lambda_k) / sum_k g_e(lambda_k), with the log-normal band
+    ``g_e(lambda) = exp(-(e - log lambda)^2 / (2 sigma^2))`` (Aubry et al. 2011).
+
+    Args:
+        evals, evecs: as for ``heat_kernel_signature``; zero eigenvalues are left out.
+        energies: (E,) log-energies, or a count E for ``default_energies(evals, E)``.
+        sigma: band width; default ``7 (e_max - e_min) / E``.
+        mass: (V,) lumped vertex masses; when given, the signature is multiplied by the total
+            mass, which with the default energies makes it invariant to a uniform scaling.
+
+    Returns:
+        (V, E) signatures, differentiable w.r.t. evals and evecs.
+    """
+    pos = positive_eigenvalues(evals)
+    if int(pos.sum()) < 1:
+        raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
+    log_ev = torch.log(evals[pos])
+    phi2 = (evecs * evecs)[:, pos]
+    if isinstance(energies, int):
+        e, width = default_energies(evals, energies)
+    else:
+        e = energies.to(evals)
+        width = 7 * float(e.max() - e.min()) / e.numel()
+    width = width if sigma is None else sigma
+    if width <= 0:
+        raise ValueError(f"sigma must be positive, got {width}")
+    g = torch.exp(-((e[None, :] - log_ev[:, None]) ** 2) / (2 * width**2))  # (k, E)
+    wks = (phi2 @ g) / g.sum(0, keepdim=True)
+    return wks if mass is None else wks * _total_mass(mass, evecs)

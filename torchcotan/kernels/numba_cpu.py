@@ -1,0 +1,193 @@
+"""The numba backend: fused CPU kernels for float32 / float64 tensors (the default on the CPU).
+
+Wraps the compiled loops of ``_numba_simplex`` (per-simplex quantities, unrolled for triangles
+and tetrahedra in R^3) and ``_numba_sparse`` (topology, assembly, CSR products) in the interface
+of ``torchcotan/kernels/__init__.py``. Parallel scatters are deterministic: each thread sums its
+contiguous range of simplices into its own slab, and the slabs are added in a fixed order.
+
+Threads: numba's OpenMP pool shares libgomp with torch, and a parallel launch sets the OpenMP
+thread count of the launching thread. Every launch therefore runs with as many numba threads as
+``torch.get_num_threads()`` (at most ``NUMBA_NUM_THREADS``) and leaves torch's setting as it was:
+``torch.set_num_threads`` is the one knob for both.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import numba
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import _numba_simplex as nbk
+from . import _numba_sparse as nbs
+from .edges import pair_index_table, simplex_edge_order
+from .layout import RowLayout
+
+TAKES = "CPU float32/float64 tensors"
+FORK_SAFE = False  # GNU OpenMP's pool does not survive fork
+_FLOATS = (torch.float32, torch.float64)
+_state = {"started": False}
+
+# (n, m) -> unrolled kernel; other shapes take the generic loops.
+_EDGE_WEIGHTS = {(2, 3): nbk.edge_weights_forward_tri3, (3, 3): nbk.edge_weights_forward_tet3}
+_VOLUMES = {(2, 3): nbk.volumes_forward_tri3, (3, 3): nbk.volumes_forward_tet3}
+
+
+def supports(t: Tensor) -> bool:
+    return t.device.type == "cpu" and (t.dtype in _FLOATS or t.dtype == torch.int64)
+
+
+def started() -> bool:
+    """Whether this process has launched a parallel kernel (numba's thread pool is up)."""
+    return _state["started"]
+
+
+@contextlib.contextmanager
+def _threads() -> Iterator[None]:
+    """numba's thread count follows torch's for one launch; torch's is restored after."""
+    before = torch.get_num_threads()
+    numba.set_num_threads(max(1, min(before, numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+    _state["started"] = True
+    try:
+        yield
+    finally:
+        if torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
+def _np(t: Tensor) -> np.ndarray:
+    return t.detach().contiguous().numpy()
+
+
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    order = simplex_edge_order(n).numpy()
+    return np.ascontiguousarray(order[:, 0]), np.ascontiguousarray(order[:, 1])
+
+
+def _num_parts(S: int) -> int:
+    """Slabs for the deterministic parallel scatter: one per thread, none idle on small meshes."""
+    return max(1, min(numba.get_num_threads(), S // 4096))
+
+
+def _sum_slabs(partial: np.ndarray) -> np.ndarray:
+    return partial[0] if partial.shape[0] == 1 else partial.sum(0)
+
+
+def edge_weights(
+    verts: Tensor, simplices: Tensor, pair_edge: Tensor, num_edges: int, tol: float
+) -> Tensor:
+    v, s = _np(verts), _np(simplices)
+    pa, pb = _pairs(s.shape[1] - 1)
+    kernel = _EDGE_WEIGHTS.get((s.shape[1] - 1, v.shape[2]), nbk.edge_weights_forward)
+    with _threads():
+        partial = np.zeros((_num_parts(s.shape[0]), v.shape[0], num_edges + 1), dtype=v.dtype)
+        kernel(v, s, _np(pair_edge), pa, pb, tol, partial)
+    return torch.from_numpy(_sum_slabs(partial)[:, :num_edges])
+
+
+def edge_weights_backward(
+    verts: Tensor, simplices: Tensor, pair_edge: Tensor, tol: float, wbar: Tensor
+) -> Tensor:
+    B, V, m = verts.shape
+    v, s = _np(verts), _np(simplices)
+    pa, pb = _pairs(s.shape[1] - 1)
+    wb = np.zeros((B, wbar.shape[1] + 1), dtype=v.dtype)  # + the dropped-pair slot
+    wb[:, :-1] = _np(wbar)
+    with _threads():
+        partial = np.zeros((_num_parts(s.shape[0]), B, V, m), dtype=v.dtype)
+        nbk.edge_weights_backward(v, s, _np(pair_edge), pa, pb, tol, wb, partial)
+    return torch.from_numpy(_sum_slabs(partial))
+
+
+def volumes(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
+    v, s = _np(verts), _np(simplices)
+    vol = np.empty((v.shape[0], s.shape[0]), dtype=v.dtype)
+    kernel = _VOLUMES.get((s.shape[1] - 1, v.shape[2]), nbk.volumes_forward)
+    with _threads():
+        kernel(v, s, tol, vol)
+    return torch.from_numpy(vol)
+
+
+def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tensor) -> Tensor:
+    B, V, m = verts.shape
+    v, s = _np(verts), _np(simplices)
+    pa, pb = _pairs(s.shape[1] - 1)
+    with _threads():
+        partial = np.zeros((_num_parts(s.shape[0]), B, V, m), dtype=v.dtype)
+        nbk.volumes_backward(v, s, pa, pb, tol, _np(volbar.to(verts.dtype)), partial)
+    return torch.from_numpy(_sum_slabs(partial))
+
+
+def intrinsic(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
+    s = _np(sq)
+    pa, pb = _pairs(n)
+    pidx = np.asarray(pair_index_table(n), dtype=np.int64)
+    w = np.empty(s.shape, dtype=s.dtype)
+    vol = np.empty(s.shape[:2], dtype=s.dtype)
+    status = np.empty(s.shape[:2], dtype=np.int8)
+    with _threads():
+        nbk.intrinsic_forward(s, pa, pb, pidx, tol, w, vol, status)
+    return torch.from_numpy(w), torch.from_numpy(vol), torch.from_numpy(status)
+
+
+def intrinsic_backward(sq: Tensor, n: int, tol: float, wbar: Tensor) -> Tensor:
+    s = _np(sq)
+    pa, pb = _pairs(n)
+    pidx = np.asarray(pair_index_table(n), dtype=np.int64)
+    out = np.empty(s.shape, dtype=s.dtype)
+    with _threads():
+        nbk.intrinsic_backward(s, pa, pb, pidx, tol, _np(wbar.to(sq.dtype)), out)
+    return torch.from_numpy(out)
+
+
+def unique_edges(simplices: Tensor, num_verts: int) -> tuple[Tensor, Tensor, Tensor]:
+    pa, pb = _pairs(simplices.shape[1] - 1)
+    with _threads():
+        edges, pair_edge, edge_ptr = nbs.build_edges(
+            _np(simplices), pa, pb, num_verts, numba.get_num_threads()
+        )
+    return torch.from_numpy(edges), torch.from_numpy(pair_edge), torch.from_numpy(edge_ptr)
+
+
+def row_layout(edges: Tensor, edge_ptr: Tensor, num_verts: int) -> RowLayout:
+    e, ptr = _np(edges), _np(edge_ptr)
+    lower_ptr, lower_edge, row_ptr, cols, upper_pos, lower_pos, diag_pos = nbs.build_rows(
+        e, ptr, num_verts
+    )
+    return RowLayout(
+        *(torch.from_numpy(a) for a in (ptr, lower_ptr, lower_edge, row_ptr, cols)),
+        *(torch.from_numpy(a) for a in (upper_pos, lower_pos, diag_pos)),
+    )
+
+
+def assemble(
+    layout: RowLayout, edges: Tensor, off: Tensor, diag: Tensor | None, sign: float
+) -> Tensor:
+    B = off.shape[0]
+    out = np.empty((B, layout.cols.shape[0]), dtype=_np(off).dtype)
+    d = _np(diag) if diag is not None else np.zeros((1, 1), dtype=out.dtype)
+    with _threads():
+        nbs.assemble_rows(
+            _np(off),
+            d,
+            sign,
+            diag is None,
+            _np(layout.edge_ptr),
+            _np(layout.lower_ptr),
+            _np(layout.lower_edge),
+            _np(layout.row_ptr),
+            out,
+        )
+    return torch.from_numpy(out)
+
+
+def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
+    vals = _np(values)
+    x = _np(X.to(values.dtype))
+    y = np.empty(x.shape, dtype=vals.dtype)
+    with _threads():
+        nbs.csr_matmul(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
+    return torch.from_numpy(y)

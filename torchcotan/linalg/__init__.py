@@ -1,0 +1,15 @@
+"""Sparse linear algebra on a pattern and values, never on a mesh: the ``SparsityPattern`` and
+its products, one sparse Cholesky wrapper with differentiable solves, and the eigensolvers."""
+
+from .cholesky import CholeskyFactor, NotPositiveDefiniteError, cached_factor, spd_solve
+from .eigsh import generalized_eigsh
+from .pattern import SparsityPattern
+
+__all__ = [
+    "CholeskyFactor",
+    "NotPositiveDefiniteError",
+    "SparsityPattern",
+    "cached_factor",
+    "generalized_eigsh",
+    "spd_solve",
+]

@@ -1,0 +1,278 @@
+"""``SparsityPattern``: the coalesced pattern of a symmetric matrix on an edge graph, and the
+differentiable assembly and products on it (L, the full mass matrix and ``M + t L`` share it)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+from torch.autograd.function import FunctionCtx, once_differentiable
+
+from .. import _backend
+from ..kernels.layout import RowLayout
+
+
+@dataclass(eq=False, repr=False)
+class SparsityPattern:
+    """Both directions of every edge plus the diagonal, row-major (CSR order), coalesced.
+
+    Values on the pattern are (nnz,) tensors (or (B, nnz) for batches) in the order of
+    ``indices``; ``torch.sparse_coo_tensor(indices, values)`` is then coalesced as it stands.
+
+    Attributes:
+        num_verts: V.
+        edges: (E, 2) int64 unique edges, ``edges[:, 0] < edges[:, 1]``, sorted, on the device.
+        indices: (2, nnz) int64 COO (row, column) indices, nnz = 2E + V, on the device.
+        diag_pos: (V,) int64 position of each diagonal entry among the nnz values, on the device.
+        upper_pos, lower_pos: (E,) positions of the entries (lo, hi) and (hi, lo), on the device.
+        layout: the ``RowLayout`` (CSR pointers and positions) on the CPU.
+        factors: sparse Cholesky factorisations cached by ``linalg.cholesky.cached_factor``;
+            process-local, not pickled.
+    """
+
+    num_verts: int
+    edges: Tensor
+    indices: Tensor
+    diag_pos: Tensor
+    upper_pos: Tensor
+    lower_pos: Tensor
+    layout: RowLayout
+    factors: dict[Any, Any] = field(default_factory=dict)
+    _layouts: dict[str, RowLayout] = field(default_factory=dict)
+
+    @staticmethod
+    def from_edges(
+        edges: Tensor,
+        num_verts: int,
+        edge_ptr: Tensor | None = None,
+        device: torch.device | str | None = None,
+    ) -> SparsityPattern:
+        """The pattern of the unique, sorted edges (E, 2) (``lo < hi``) of a graph on V vertices.
+
+        ``edge_ptr`` (V + 1,), the start of each lower endpoint's edges, is computed if omitted.
+        """
+        e = edges.detach().cpu().to(torch.int64).contiguous()
+        if edge_ptr is None:
+            counts = torch.bincount(e[:, 0], minlength=num_verts)
+            edge_ptr = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+        layout = _backend.select(e).row_layout(e, edge_ptr.cpu().contiguous(), num_verts)
+        dev = edges.device if device is None else torch.device(device)
+        rows = torch.repeat_interleave(
+            torch.arange(num_verts, dtype=torch.int64), layout.row_ptr.diff()
+        )
+        return SparsityPattern(
+            num_verts,
+            e.to(dev),
+            torch.stack([rows, layout.cols]).to(dev),
+            layout.diag_pos.to(dev),
+            layout.upper_pos.to(dev),
+            layout.lower_pos.to(dev),
+            layout,
+        )
+
+    @property
+    def nnz(self) -> int:
+        return int(self.indices.shape[1])
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.edges.shape[0])
+
+    @property
+    def row_ptr(self) -> Tensor:
+        """(V + 1,) int64 CSR row pointers, on the CPU."""
+        return self.layout.row_ptr
+
+    @property
+    def device(self) -> torch.device:
+        return self.indices.device
+
+    def layout_on(self, device: torch.device) -> RowLayout:
+        """The ``RowLayout`` with its tensors on ``device`` (copied once per device)."""
+        if device.type == "cpu":
+            return self.layout
+        key = str(device)
+        if key not in self._layouts:
+            self._layouts[key] = RowLayout(*(t.to(device) for t in self.layout))
+        return self._layouts[key]
+
+    def __repr__(self) -> str:
+        return (
+            f"SparsityPattern(num_verts={self.num_verts}, num_edges={self.num_edges}, "
+            f"nnz={self.nnz}, device={self.device})"
+        )
+
+    # ------------------------------------------------------------------------- values
+    def assemble(self, off: Tensor, diag: Tensor | None = None, sign: float = 1.0) -> Tensor:
+        """Coalesced values (B, nnz) of the symmetric matrix with ``sign * off`` (B, E) on the
+        edges and ``diag`` (B, V) (default: the row sums of ``off``) on the diagonal.
+
+        ``assemble(w, sign=-1.0)`` is the weighted graph Laplacian of the edges (L for the cotan
+        weights w). Differentiable with respect to off and diag.
+        """
+        return _Assemble.apply(off.contiguous(), diag, sign, self)
+
+    def laplacian_values(self, weights: Tensor) -> Tensor:
+        """Values (B, nnz) of the weighted graph Laplacian: -w off the diagonal, row sums on it."""
+        return self.assemble(weights, None, -1.0)
+
+    def diagonal(self, values: Tensor) -> Tensor:
+        """The diagonal (..., V) of the matrix with ``values`` (..., nnz)."""
+        return values[..., self.diag_pos]
+
+    def add_diagonal(self, values: Tensor, diag: Tensor) -> Tensor:
+        """``values + diag(d)`` on the pattern, values (nnz,) and d (V,) (differentiable)."""
+        return values.index_add(0, self.diag_pos, diag.to(values.dtype))
+
+    def diagonal_values(self, diag: Tensor) -> Tensor:
+        """Values (nnz,) of the diagonal matrix diag(d), d (V,)."""
+        return self.add_diagonal(diag.new_zeros(self.nnz), diag)
+
+    def matvec(self, values: Tensor, x: Tensor) -> Tensor:
+        """A x for the matrix with ``values`` (nnz,) on this pattern; x (V,) or (V, C).
+
+        A gather-scatter, O(nnz C), differentiable with respect to values and x (any device).
+        """
+        rows, cols = self.indices
+        xs = x if x.ndim == 2 else x[:, None]
+        y = torch.zeros_like(xs).index_add(0, rows, values[:, None] * xs.index_select(0, cols))
+        return y if x.ndim == 2 else y[:, 0]
+
+    def laplacian_matmul(self, weights: Tensor, X: Tensor) -> Tensor:
+        """``L(w) X`` for edge weights w (B, E) and X (B', V, C), B' in (1, B): (max(B, B'), V, C).
+
+        A CSR product; the gradient with respect to w stays on the edges (O(E C) memory),
+        ``wbar_ij = -(Ybar_i - Ybar_j) . (X_i - X_j)``.
+        """
+        return _LaplacianMatmul.apply(weights, X.to(weights.dtype), self)
+
+    def sparse(self, values: Tensor) -> Tensor:
+        """A coalesced sparse COO tensor (V, V) from values (nnz,), or (B, V, V) from (B, nnz)."""
+        V = self.num_verts
+        if values.ndim == 1:
+            return torch.sparse_coo_tensor(
+                self.indices, values, (V, V), is_coalesced=True, check_invariants=False
+            )
+        B = values.shape[0]
+        b = torch.arange(B, device=self.device).repeat_interleave(self.nnz)
+        return torch.sparse_coo_tensor(
+            torch.cat([b[None], self.indices.repeat(1, B)]),
+            values.reshape(-1),
+            (B, V, V),
+            is_coalesced=True,
+            check_invariants=False,
+        )
+
+    def sparse_diagonal(self, diag: Tensor) -> Tensor:
+        """A coalesced sparse COO diagonal matrix (V, V) from d (V,), or (B, V, V) from (B, V)."""
+        V = self.num_verts
+        idx = torch.arange(V, device=diag.device)
+        if diag.ndim == 1:
+            return torch.sparse_coo_tensor(
+                torch.stack([idx, idx]), diag, (V, V), is_coalesced=True, check_invariants=False
+            )
+        B = diag.shape[0]
+        b = torch.arange(B, device=diag.device).repeat_interleave(V)
+        ind = torch.stack([b, idx.repeat(B), idx.repeat(B)])
+        return torch.sparse_coo_tensor(
+            ind, diag.reshape(-1), (B, V, V), is_coalesced=True, check_invariants=False
+        )
+
+    def scipy(self, values: Tensor | np.ndarray, keep: np.ndarray | None = None) -> Any:
+        """The matrix as a scipy CSR matrix (float64), optionally restricted to rows and columns
+        ``keep`` (sorted indices)."""
+        import scipy.sparse as sp
+
+        v = values.detach().cpu().double().numpy() if isinstance(values, Tensor) else values
+        V = self.num_verts
+        A = sp.csr_matrix((v, self.layout.cols.numpy(), self.layout.row_ptr.numpy()), shape=(V, V))
+        return A if keep is None else A[keep][:, keep]
+
+    def to(self, device: torch.device | str) -> SparsityPattern:
+        """The same pattern with its index tensors on ``device`` (factorisations are not moved)."""
+        return SparsityPattern(
+            self.num_verts,
+            self.edges.to(device),
+            self.indices.to(device),
+            self.diag_pos.to(device),
+            self.upper_pos.to(device),
+            self.lower_pos.to(device),
+            self.layout,
+        )
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["factors"] = {}  # solver handles are process-local
+        state["_layouts"] = {}
+        return state
+
+
+class _Assemble(torch.autograd.Function):
+    """Values (B, nnz) of a symmetric matrix from off-diagonal edge values and its diagonal."""
+
+    @staticmethod
+    def forward(
+        ctx: FunctionCtx, off: Tensor, diag: Tensor | None, sign: float, pattern: SparsityPattern
+    ) -> Tensor:
+        ctx.sign, ctx.pattern, ctx.row_sum = sign, pattern, diag is None  # type: ignore[attr-defined]
+        kernels = _backend.select(off)
+        d = None if diag is None else diag.to(off.dtype).contiguous()
+        layout = pattern.layout_on(off.device)
+        return kernels.assemble(layout, pattern.edges, off.detach(), d, sign)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, gv: Tensor) -> tuple[Tensor | None, Tensor | None, None, None]:
+        p = ctx.pattern
+        goff = ctx.sign * (gv[:, p.upper_pos] + gv[:, p.lower_pos])
+        gdiag = gv[:, p.diag_pos]
+        if ctx.row_sum:
+            goff = goff + gdiag[:, p.edges[:, 0]] + gdiag[:, p.edges[:, 1]]
+            return goff, None, None, None
+        return goff, gdiag, None, None
+
+
+class _LaplacianMatmul(torch.autograd.Function):
+    """Y = L(w) X with a sparse CSR product; the weight gradient stays on the edges."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, w: Tensor, X: Tensor, pattern: SparsityPattern) -> Tensor:
+        ctx.save_for_backward(w, X)
+        ctx.pattern = pattern  # type: ignore[attr-defined]
+        return _csr_matmul(pattern, w, X)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        w, X = ctx.saved_tensors
+        p = ctx.pattern
+        gw = gX = None
+        if ctx.needs_input_grad[1]:
+            gX = _csr_matmul(p, w, gY)  # L is symmetric
+            if X.shape[0] == 1 and gX.shape[0] > 1:
+                gX = gX.sum(0, keepdim=True)
+        if ctx.needs_input_grad[0]:
+            lo, hi = p.edges[:, 0], p.edges[:, 1]
+            dY = gY.index_select(1, lo) - gY.index_select(1, hi)
+            dX = X.index_select(1, lo) - X.index_select(1, hi)
+            gw = (dY * dX).sum(-1)
+            if gw.shape[0] != w.shape[0]:
+                gw = gw.sum(0, keepdim=True)
+        return gw, gX, None
+
+
+def _csr_matmul(pattern: SparsityPattern, w: Tensor, X: Tensor) -> Tensor:
+    """L(w) @ X for w (B, E) and X (B', V, C), B' in (1, B), as (max(B, B'), V, C)."""
+    with torch.no_grad():
+        values = pattern.laplacian_values(w.detach())
+        B = max(values.shape[0], X.shape[0])
+        out = []
+        for b in range(B):
+            vals = values[min(b, values.shape[0] - 1)]
+            x = X[min(b, X.shape[0] - 1)]
+            layout = pattern.layout_on(vals.device)
+            out.append(_backend.select(vals).csr_matmul(layout, vals, x))
+        return torch.stack(out)
