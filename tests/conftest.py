@@ -25,6 +25,15 @@ def dtype(request: pytest.FixtureRequest) -> torch.dtype:
     return request.param
 
 
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+@pytest.fixture(params=DEVICES)
+def device(request: pytest.FixtureRequest) -> torch.device:
+    """Every available device: the CPU always, CUDA when present (the torch kernels run there)."""
+    return torch.device(request.param)
+
+
 @pytest.fixture(params=["numba", "torch"])
 def backend(request: pytest.FixtureRequest):  # type: ignore[no-untyped-def]
     with tc.use_backend(request.param):

@@ -167,3 +167,27 @@ def test_implicit_diffusion_without_kept_factorisations() -> None:
     assert torch.autograd.gradcheck(
         lambda a, s: implicit_diffusion(a, s, ops, keep_factors=False), (x, t)
     )
+
+
+def _denormals(x: torch.Tensor) -> int:
+    tiny = torch.finfo(x.dtype).tiny
+    return int(((x != 0) & (x.abs() < tiny)).sum())
+
+
+def test_float32_spectral_diffusion_makes_no_denormals() -> None:
+    # exp(-lambda t) is a float32 denormal for lambda t in about (87, 103): times that reach it
+    # for the upper part of the spectrum must not leave denormals in the products
+    verts, tets, ops = _ops(k=60)
+    ops32 = ops.to(dtype=torch.float32)
+    lam_max = float(ops.evals.max())
+    t = torch.tensor([90.0 / lam_max, 95.0 / lam_max, 100.0 / lam_max, 1e-6], dtype=torch.float32)
+    raw = torch.exp(-ops32.evals[:, None] * t[None, :])
+    assert _denormals(raw) > 0  # the case this guards against does occur
+    x = torch.randn(verts.shape[0], 4, generator=torch.Generator().manual_seed(0))
+    y = spectral_diffusion(x, t, ops32)
+    assert _denormals(tc.functional.signatures.heat_decay(ops32.evals, t)) == 0
+    assert _denormals(y) == 0
+    ref = spectral_diffusion(x.double(), t.double(), ops)
+    torch.testing.assert_close(y.double(), ref, rtol=1e-4, atol=1e-5 * float(ref.abs().max()))
+    hks = tc.heat_kernel_signature(ops32.evals, ops32.evecs, t)
+    assert _denormals(hks) == 0

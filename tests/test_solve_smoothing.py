@@ -220,3 +220,45 @@ def test_smoothing_bad_options() -> None:
         tc.laplacian_smoothing(verts, faces, pinned="edges")
     with pytest.raises(ValueError, match=r"rebuild=True smooths the positions"):
         tc.laplacian_smoothing(verts, faces, rebuild=True, X=verts.clone())
+
+
+def _decimated_surface() -> tuple[torch.Tensor, torch.Tensor]:
+    """A small irregular closed surface: a jittered, anisotropic icosphere (no ties between the
+    vertices' L_ii / M_ii, so the explicit default step is a smooth function of the positions)."""
+    verts, faces = _sphere(1)
+    gen = torch.Generator().manual_seed(3)
+    verts = verts * torch.tensor([1.0, 0.8, 1.3], dtype=verts.dtype)
+    return verts + 0.05 * torch.randn(verts.shape, dtype=verts.dtype, generator=gen), faces
+
+
+@pytest.mark.parametrize("method", ["explicit", "implicit", "taubin"])
+def test_default_step_is_differentiated_too(method: str) -> None:
+    # the gradient is that of the function computed, default step included (gradcheck compares
+    # with central differences of the whole function)
+    verts, faces = _decimated_surface()
+    v = verts.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda x: tc.laplacian_smoothing(x, faces, method, iterations=2), (v,)
+    )
+    # smoothing a field: the step still depends on the geometry
+    field = torch.linspace(-1, 1, verts.shape[0], dtype=torch.float64)[:, None].requires_grad_(True)
+    assert torch.autograd.gradcheck(
+        lambda x, f: tc.laplacian_smoothing(x, faces, method, X=f), (v, field)
+    )
+
+
+@pytest.mark.parametrize("method", ["explicit", "implicit", "taubin"])
+def test_smoothing_with_unreferenced_vertices(method: str) -> None:
+    # a submesh that keeps the full vertex array: the unused vertices stay where they are
+    verts, faces = _sphere(2)
+    keep = faces[:, 0] % 3 != 0  # drop a third of the faces, freeing some vertices
+    used = torch.zeros(verts.shape[0], dtype=torch.bool)
+    used[faces[keep].reshape(-1)] = True
+    assert not bool(used.all())
+    out = tc.laplacian_smoothing(verts, faces[keep], method, iterations=2)
+    assert bool(torch.isfinite(out).all())
+    assert torch.equal(out[~used], verts[~used])
+    # the used vertices move as on the compacted mesh
+    remap = torch.cumsum(used.long(), 0) - 1
+    ref = tc.laplacian_smoothing(verts[used], remap[faces[keep]], method, iterations=2)
+    torch.testing.assert_close(out[used], ref, rtol=1e-10, atol=1e-12)
