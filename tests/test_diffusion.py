@@ -177,7 +177,7 @@ def _denormals(x: torch.Tensor) -> int:
 def test_float32_spectral_diffusion_makes_no_denormals() -> None:
     # exp(-lambda t) is a float32 denormal for lambda t in about (87, 103): times that reach it
     # for the upper part of the spectrum must not leave denormals in the products
-    verts, tets, ops = _ops(k=60)
+    verts, _, ops = _ops(k=60)
     ops32 = ops.to(dtype=torch.float32)
     lam_max = float(ops.evals.max())
     t = torch.tensor([90.0 / lam_max, 95.0 / lam_max, 100.0 / lam_max, 1e-6], dtype=torch.float32)
