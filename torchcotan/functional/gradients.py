@@ -1,0 +1,267 @@
+"""Gradients of piecewise-linear (P1) fields: per simplex, and per vertex in tangent frames.
+
+A per-vertex field X is extended linearly over every simplex; its gradient in simplex s is
+``grad_s X = sum_a X_a g_a(s)``, with ``g_a`` the gradients of the barycentric coordinates (in
+ambient coordinates, tangent to the simplex: for n < m it lies in the simplex's affine hull).
+The per-vertex gradient operator averages the gradients of the simplices around a vertex,
+weighted by their volume (the lumped-mass average ``(1/M_i) sum_{s ∋ i} vol(s)/(n+1) grad_s``),
+and expresses it in a per-vertex frame (``vertex_frames``). It is linear in X and lives on the
+sparsity pattern of L: one (nnz,) row of values per frame direction. See docs/MATH.md.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .._checks import check_field
+from ..kernels.edges import pair_index_table
+from ..linalg.pattern import SparsityPattern
+from ..simplex_mesh import SimplexMesh
+from ._mesh import as_mesh
+
+_WORK = torch.float64
+
+
+def _edge_rows(v: Tensor, simplices: Tensor) -> Tensor:
+    """(B, S, n, m) rows e_a = p_a - p_0 in float64."""
+    p = v[:, simplices].to(_WORK)
+    return p[..., 1:, :] - p[..., :1, :]
+
+
+def _barycentric(v: Tensor, mesh: SimplexMesh) -> Tensor:
+    """(B, S, n + 1, m) barycentric gradients in float64; zero on degenerate simplices.
+
+    Modified Gram-Schmidt ``E = R^T Q`` (Q orthonormal rows), so that the gradients of vertices
+    1..n are the rows of ``R^{-1} Q`` and vertex 0's is minus their sum. Degenerate simplices
+    (the kernels' rule: zero volume) get safe stand-in rows before any division, so that neither
+    forward nor backward produces NaN there.
+    """
+    n = mesh.n
+    E = _edge_rows(v, mesh.simplices)
+    with torch.no_grad():
+        valid = mesh._volumes(v) > 0  # (B, S)
+    eye = torch.eye(n, E.shape[-1], dtype=_WORK, device=E.device)
+    E = torch.where(valid[..., None, None], E, eye)
+    qs: list[Tensor] = []
+    zero = E.new_zeros(E.shape[:-2])
+    R = [[zero] * n for _ in range(n)]  # R[i][j], i <= j: e_j = sum_i R[i][j] q_i
+    for j in range(n):
+        x = E[..., j, :]
+        for i, q in enumerate(qs):
+            R[i][j] = (q * x).sum(-1)
+            x = x - R[i][j][..., None] * q
+        R[j][j] = x.norm(dim=-1)
+        qs.append(x / R[j][j][..., None])
+    Rm = torch.stack([torch.stack(row, -1) for row in R], -2)  # (B, S, n, n) upper triangular
+    Q = torch.stack(qs, -2)  # (B, S, n, m)
+    eye_n = torch.eye(n, dtype=_WORK, device=E.device).expand(Rm.shape)
+    Rinv = torch.linalg.solve_triangular(Rm, eye_n, upper=True)
+    G = Rinv @ Q  # rows: gradients of vertices 1..n
+    G = torch.cat([-G.sum(-2, keepdim=True), G], -2)
+    return torch.where(valid[..., None, None], G, 0.0)
+
+
+def barycentric_gradients(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
+    """Gradients of the barycentric coordinates of every simplex, in ambient coordinates.
+
+    ``g_a`` is normal to the facet opposite vertex a, points into the simplex, has length
+    ``1 / h_a`` (h_a the height over that facet) and lies in the simplex's affine hull; the
+    ``n + 1`` of them sum to zero. Degenerate simplices give zeros (never NaN).
+
+    Shape: verts (V, m) or (B, V, m), simplices (S, n + 1) -> (S, n + 1, m) or (B, S, n + 1, m),
+    the dtype of verts; differentiable w.r.t. verts.
+    """
+    mesh = as_mesh(verts, simplices)
+    v, batched = mesh.check_verts(verts)
+    g = _barycentric(v, mesh).to(verts.dtype)
+    return g if batched else g[0]
+
+
+def simplex_gradients(verts: Tensor, simplices: Tensor | SimplexMesh, X: Tensor) -> Tensor:
+    """The exact gradient of the P1 extension of a per-vertex field in every simplex.
+
+    ``grad_s X = sum_a X_{s_a} g_a(s)`` (see ``barycentric_gradients``), in ambient
+    coordinates; for n < m it lies in the simplex's tangent space (the projection of the
+    ambient gradient of any linear field that X samples). Exact on linear fields; zero on
+    degenerate simplices.
+
+    Args:
+        verts: (V, m) or (B, V, m) positions; simplices: (S, n + 1) (or a ``SimplexMesh``).
+        X: (V, C) or (B, V, C) per-vertex field.
+
+    Returns:
+        (S, m, C) or (B, S, m, C), differentiable w.r.t. verts and X (batched small dense
+        products, no V x V matrix).
+    """
+    mesh = as_mesh(verts, simplices)
+    v, batched = mesh.check_verts(verts)
+    Xb, x_batched = check_field(X, mesh.num_verts, v.shape[0])
+    g = _barycentric(v, mesh)  # (B, S, k, m)
+    x = Xb[:, mesh.simplices].to(_WORK)  # (B', S, k, C)
+    out = (g.transpose(-1, -2) @ x).to(torch.promote_types(verts.dtype, X.dtype))
+    return out if (batched or x_batched) else out[0]
+
+
+# ----------------------------------------------------------------------------- per vertex
+def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
+    """Per-vertex orthonormal frames ``(V, d, m)`` in which vertex gradients are expressed.
+
+    - n = m (triangles in R^2, tets in R^3): the ambient axes (d = m).
+    - n = 1 (curves): d = 1, the unit tangent, the volume-weighted sum of the incident segments'
+      directions (p_b - p_a for a segment (a, b)); where those cancel (segments of opposite
+      orientation meet), the principal direction of the incident segments.
+    - n = 2, m = 3 (surfaces): d = 2, rows (e_1, e_2) with ``e_1 x e_2 = N``. N is the
+      area-weighted sum of the face normals (``(p_1 - p_0) x (p_2 - p_0)``, so the faces'
+      orientation sets its side); where those cancel (below 1e-3 of the total, as at a vertex
+      of a non-orientable or non-manifold patch whose faces disagree), N is the principal axis
+      of the face normals instead (sign-free). e_1 is the x axis projected onto the tangent
+      plane (the y axis when N is within 25 degrees of x), as in DiffusionNet.
+    - other n < m: d = n, the n principal directions of the incident simplices' tangent spaces
+      (their signs are arbitrary: use such frames with sign-invariant features).
+
+    Vertices without simplices get the first d ambient axes. The frames are constants (no
+    gradient): the features built on them are invariant to the frame choice.
+    """
+    mesh = as_mesh(verts, simplices)
+    v, batched = mesh.check_verts(verts)
+    if batched:
+        raise ValueError(f"vertex_frames takes verts of shape (V, m), got {tuple(verts.shape)}")
+    with torch.no_grad():
+        return _frames(v[0].to(_WORK), mesh).to(verts.dtype)
+
+
+def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
+    V, m = x.shape
+    n, dev = mesh.n, x.device
+    if n == m:
+        return torch.eye(m, dtype=x.dtype, device=dev).expand(V, m, m).clone()
+    s = mesh.simplices
+    flat = s.reshape(-1)
+    k = n + 1
+    E = x[s[:, 1:]] - x[s[:, :1]]  # (S, n, m)
+    vol = mesh._volumes(x[None])[0].to(x.dtype)
+    default = torch.eye(n, m, dtype=x.dtype, device=dev).expand(V, n, m)
+    if n == 1:
+        t = E[:, 0]
+        summed = x.new_zeros((V, m)).index_add(0, flat, t.repeat_interleave(k, 0))
+        length = vol.new_zeros(V).index_add(0, flat, vol.repeat_interleave(k))
+        axis = _principal(E, vol, flat, V, 1)[:, 0]
+        ok = summed.norm(dim=1) > 1e-3 * length
+        frame = torch.where(
+            ok[:, None], summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300), axis
+        )
+        frame = frame[:, None, :]
+    elif n == 2 and m == 3:
+        normal = torch.linalg.cross(E[:, 0], E[:, 1])  # |.| = 2 area
+        summed = x.new_zeros((V, 3)).index_add(0, flat, normal.repeat_interleave(k, 0))
+        total = x.new_zeros(V).index_add(0, flat, normal.norm(dim=1).repeat_interleave(k))
+        unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        axis = _principal(unit[:, None, :], vol, flat, V, 1)[:, 0]
+        ok = summed.norm(dim=1) > 1e-3 * total
+        N = torch.where(
+            ok[:, None], summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300), axis
+        )
+        ex = torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
+        ey = torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
+        ref = torch.where((N * ex).sum(1, keepdim=True).abs() < 0.9, ex, ey)
+        e1 = ref - (ref * N).sum(1, keepdim=True) * N
+        e1 = e1 / e1.norm(dim=1, keepdim=True)
+        frame = torch.stack([e1, torch.linalg.cross(N, e1)], 1)
+    else:
+        frame = _principal(E, vol, flat, V, n, orthonormalise=True)
+    used = torch.zeros(V, dtype=torch.bool, device=dev)
+    used[flat] = True
+    return torch.where(used[:, None, None], frame, default)
+
+
+def _principal(
+    E: Tensor, vol: Tensor, flat: Tensor, V: int, d: int, orthonormalise: bool = False
+) -> Tensor:
+    """(V, d, m): the top-d eigenvectors of ``sum_{s ∋ i} vol(s) P_s`` with P_s the projector on
+    the span of the rows of E[s] (orthonormalised first when asked)."""
+    if orthonormalise:
+        E = torch.linalg.qr(E.transpose(1, 2)).Q.transpose(1, 2)  # (S, n, m) orthonormal rows
+    else:
+        E = E / E.norm(dim=-1, keepdim=True).clamp_min(1e-300)
+    P = vol[:, None, None] * (E.transpose(1, 2) @ E)  # (S, m, m)
+    k = flat.shape[0] // E.shape[0]
+    m = E.shape[-1]
+    A = P.new_zeros((V, m, m)).index_add(0, flat, P.repeat_interleave(k, 0))
+    A = A + 1e-300 * torch.eye(m, dtype=A.dtype, device=A.device)
+    _, vecs = torch.linalg.eigh(A)
+    return vecs[..., -d:].flip(-1).transpose(1, 2)
+
+
+def vertex_gradient_values(
+    verts: Tensor, simplices: Tensor | SimplexMesh, frames: Tensor | None = None
+) -> Tensor:
+    """The per-vertex gradient operator as values ``(d, nnz)`` on the mesh's pattern of L.
+
+    Row i of component c: ``(grad X)_i . f_c(i) = (1/M_i) sum_{s ∋ i} vol(s)/(n+1)
+    (grad_s X) . f_c(i)``, f the frames (default ``vertex_frames``), M the lumped masses.
+    ``pattern.matvec(values[c], X)`` applies component c; ``apply_vertex_gradient`` all of them.
+    Exact on linear fields of flat meshes (n = m, or a flat patch of a surface); on curved
+    surfaces it is the tangential part of the averaged simplex gradients.
+
+    Returns:
+        (d, nnz) tensor with the dtype of verts, d = frames.shape[1]; differentiable w.r.t.
+        verts (the frames are constants).
+    """
+    mesh = as_mesh(verts, simplices)
+    v, batched = mesh.check_verts(verts)
+    if batched:
+        raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")
+    F = _frames(v[0].detach().to(_WORK), mesh) if frames is None else frames.to(_WORK)
+    V, n = mesh.num_verts, mesh.n
+    if F.ndim != 3 or F.shape[0] != V or F.shape[2] != verts.shape[1]:
+        raise ValueError(f"frames must have shape ({V}, d, {verts.shape[1]}), got {tuple(F.shape)}")
+    k = n + 1
+    s = mesh.simplices
+    g = _barycentric(v, mesh)[0]  # (S, k, m)
+    vol = mesh._volumes(v)[0].to(_WORK)
+    mass = v.new_zeros(V, dtype=_WORK).index_add(0, s.reshape(-1), (vol / k).repeat_interleave(k))
+    weight = torch.where(mass > 0, 1.0 / mass.clamp_min(torch.finfo(_WORK).tiny), 0.0)
+    # entry (row s_a, column s_b) += vol(s)/k / M_{s_a} * f(s_a) . g_b(s)
+    Fa = F[s]  # (S, k, d, m)
+    local = torch.einsum("sadm,sbm->sabd", Fa, g)  # (S, k, k, d)
+    local = local * ((vol / k)[:, None] * weight[s])[:, :, None, None]
+    pos = _local_positions(mesh)  # (S, k, k), -1 where a pair is a repeated vertex
+    ok = pos >= 0
+    d = F.shape[1]
+    out = local.new_zeros((d, mesh.pattern.nnz))
+    out = out.index_add(1, pos[ok], local[ok].T)
+    return out.to(verts.dtype)
+
+
+def _local_positions(mesh: SimplexMesh) -> Tensor:
+    """(S, k, k) position among the pattern's nnz of entry (s_a, s_b), -1 for a repeated vertex."""
+    s, n, p = mesh.simplices, mesh.n, mesh.pattern
+    k = n + 1
+    table = torch.tensor(pair_index_table(n), device=s.device)  # (k, k)
+    edge = mesh.pair_edges[:, table]  # (S, k, k), E for a repeated vertex
+    E = mesh.num_edges
+    safe = edge.clamp_max(max(E - 1, 0))
+    upper = s[:, :, None] < s[:, None, :]
+    pos = torch.where(upper, p.upper_pos[safe], p.lower_pos[safe]) if E else torch.zeros_like(edge)
+    pos = torch.where(edge == E, -1, pos)
+    diag = torch.eye(k, dtype=torch.bool, device=s.device).expand_as(pos)
+    return torch.where(diag, p.diag_pos[s][:, :, None].expand_as(pos), pos)
+
+
+def apply_vertex_gradient(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:
+    """``(V, d, C)`` per-vertex gradients of X (V, C) from the operator's values (d, nnz).
+
+    One gather-scatter over the pattern for all d components; differentiable w.r.t. values
+    and X.
+    """
+    rows, cols = pattern.indices
+    if values.ndim != 2 or values.shape[1] != pattern.nnz:
+        raise ValueError(
+            f"values must have shape (d, {pattern.nnz}) for this pattern, got {tuple(values.shape)}"
+        )
+    if X.ndim != 2 or X.shape[0] != pattern.num_verts:
+        raise ValueError(f"X must have shape ({pattern.num_verts}, C), got {tuple(X.shape)}")
+    contrib = values.T[:, :, None] * X.index_select(0, cols)[:, None, :]  # (nnz, d, C)
+    out = X.new_zeros((pattern.num_verts, values.shape[0], X.shape[1]))
+    return out.index_add(0, rows, contrib.to(X.dtype))
