@@ -7,31 +7,108 @@ import subprocess
 import sys
 from pathlib import Path
 
+import meshio
 import numpy as np
 import pytest
 from conftest import DATA
 
+import torchcotan
 from torchcotan.cli import main
+from torchcotan.io import sample_mesh_path, save_mesh
+
+
+def _obj_lines(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """An independent reading of a triangle OBJ: the ``v`` lines, and ``f`` lines' vertex indices."""
+    lines = path.read_text().splitlines()
+    verts = np.array([ln.split()[1:4] for ln in lines if ln.startswith("v ")], dtype=float)
+    faces = [
+        [int(t.split("/")[0]) - 1 for t in ln.split()[1:]] for ln in lines if ln.startswith("f ")
+    ]
+    return verts, np.array(faces)
+
+
+def _corner_angles(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) corner angles of triangles, in degrees, from dot products."""
+    angles = []
+    for a in range(3):
+        p, q, r = (verts[faces[:, (a + j) % 3]] for j in range(3))
+        u, w = q - p, r - p
+        cos = np.einsum("ij,ij->i", u, w) / (np.linalg.norm(u, axis=1) * np.linalg.norm(w, axis=1))
+        angles.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+    return np.stack(angles, axis=1)
+
+
+def _boundary_edges(faces: np.ndarray) -> int:
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    return int((counts == 1).sum())
 
 
 def test_info_on_bundled_sample(capsys: pytest.CaptureFixture[str]) -> None:
+    verts, faces = _obj_lines(sample_mesh_path())
     assert main(["info"]) == 0
     out = capsys.readouterr().out
-    assert "bundled sample" in out and "2930 vertices" in out and "5856 simplices" in out
-    assert "boundary        0 faces" in out  # spot's seams are merged: a closed surface
-    assert "components      1" in out and "corner angles   min 10.21 deg" in out
+    assert "bundled sample" in out
+    assert f"{len(verts)} vertices" in out and f"{len(faces)} simplices" in out
+    assert f"boundary        {_boundary_edges(faces)} faces" in out
+    lo, hi = _corner_angles(verts, faces).min(), _corner_angles(verts, faces).max()
+    assert "components      1" in out
+    assert f"corner angles   min {lo:.2f} deg, max {hi:.2f} deg" in out
 
 
 def test_info_on_tets(capsys: pytest.CaptureFixture[str]) -> None:
+    ref = meshio.read(DATA / "octopus-low.mesh")
+    tets, tris = len(ref.cells_dict["tetra"]), len(ref.cells_dict["triangle"])
     assert main(["info", str(DATA / "octopus-low.mesh")]) == 0
     out = capsys.readouterr().out
-    assert "n = 3 simplices in R^3" in out and "452 vertices" in out and "1140 simplices" in out
-    assert "1140 tetra cells used; ignored 898 triangle" in out and "dihedral angles" in out
+    assert "n = 3 simplices in R^3" in out and f"{len(ref.points)} vertices" in out
+    assert f"{tets} simplices" in out and "dihedral angles" in out
+    assert f"{tets} tetra cells used; ignored {tris} triangle" in out
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".off"])
+def test_info_counts_unreferenced_and_duplicate_vertices(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], suffix: str
+) -> None:
+    import torch
+
+    verts, faces = _obj_lines(sample_mesh_path())
+    rng = np.random.default_rng(1)
+    extra = np.concatenate([rng.normal(size=(3, 3)), verts[[0, 9]]])  # 3 loose, 2 coincident
+    all_verts = np.concatenate([verts, extra])
+    path = tmp_path / f"extra{suffix}"
+    save_mesh(path, torch.from_numpy(all_verts), torch.from_numpy(faces))
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    unreferenced = len(all_verts) - len(np.unique(faces))
+    duplicates = len(all_verts) - len(np.unique(all_verts, axis=0))
+    assert f"unreferenced vertices: {unreferenced}" in out
+    assert f"{unreferenced} unreferenced vertices" in out
+    assert f"{duplicates} duplicate vertices" in out
 
 
 def test_info_missing_file(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert main(["info", str(tmp_path / "nope.off")]) == 2
     assert "mesh file not found" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["info", "render"])
+def test_info_and_render_on_a_folder(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, command: str
+) -> None:
+    argv = [command, str(tmp_path)]
+    if command == "render":
+        argv += ["--out", str(tmp_path / "x.png")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"{command} takes one mesh file, got a folder: {str(tmp_path)!r}" in err
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as code:
+        main(["--version"])
+    assert code.value.code == 0
+    assert capsys.readouterr().out.strip() == f"torchcotan {torchcotan.__version__}"
 
 
 def test_console_script_and_module_agree(tmp_path: Path) -> None:
@@ -41,7 +118,7 @@ def test_console_script_and_module_agree(tmp_path: Path) -> None:
         text=True,
         check=True,
     ).stdout
-    assert "452 vertices" in out
+    assert f"{len(meshio.read(DATA / 'octopus-low.mesh').points)} vertices" in out
 
 
 def test_render_default_sample(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -80,13 +157,40 @@ def test_render_errors(
     assert message in capsys.readouterr().err
 
 
+def test_render_creates_the_output_folders(tmp_path: Path) -> None:
+    out = tmp_path / "a" / "b" / "spot.png"
+    assert main(["render", "--out", str(out), "--field", "z", "--no-spectrum"]) == 0
+    assert out.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["features", "--k", "0"], "--k must be an integer >= 2, got 0"),
+        (["features", "--k", "-5"], "--k must be an integer >= 2, got -5"),
+        (["features", "--hks", "-1"], "--hks must be an integer >= 0, got -1"),
+        (["features", "--wks", "-2"], "--wks must be an integer >= 0, got -2"),
+        (["features", "--workers", "0"], "--workers must be an integer >= 1, got 0"),
+        (["render", "--k", "1"], "--k must be an integer >= 2, got 1"),
+    ],
+)
+def test_bad_arguments_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    out = tmp_path / ("x.png" if argv[0] == "render" else "feats")
+    assert main([*argv, "--out", str(out)]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()  # refused before any work
+
+
 def test_features_default_sample(tmp_path: Path) -> None:
-    out = tmp_path / "feats"
+    verts, faces = _obj_lines(sample_mesh_path())
+    out = tmp_path / "a" / "b" / "feats"  # created with its parents
     argv = ["features", "--out", str(out), "--k", "24", "--hks", "5", "--wks", "4"]
     assert main([*argv, "--cache", str(tmp_path / "cache"), "--quiet"]) == 0
     with np.load(out / "spot.npz") as z:
-        assert z["evecs"].shape == (2930, 24) and z["hks"].shape == (2930, 5)
-        assert z["wks"].shape == (2930, 4) and z["simplices"].shape == (5856, 3)
+        assert z["evecs"].shape == (len(verts), 24) and z["hks"].shape == (len(verts), 5)
+        assert z["wks"].shape == (len(verts), 4) and z["simplices"].shape == faces.shape
         M = z["mass"]
         gram = z["evecs"].T @ (M[:, None] * z["evecs"])
         np.testing.assert_allclose(gram, np.eye(24), atol=1e-8)
@@ -95,27 +199,63 @@ def test_features_default_sample(tmp_path: Path) -> None:
     assert [r["status"] for r in rows] == ["ok"]
 
 
-def test_features_folder_with_a_bad_mesh(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+def _folder(tmp_path: Path) -> Path:
     folder = tmp_path / "meshes"
     folder.mkdir()
     for name in ("octopus-low.mesh", "3holes.off"):
         (folder / name).write_bytes((DATA / name).read_bytes())
     (folder / "broken.off").write_text("OFF\n3 1 0\n0 0 0\n")
     (folder / "notes.txt").write_text("not a mesh: not picked up")
+    return folder
+
+
+@pytest.mark.parametrize("quiet", [True, False])
+def test_features_folder_with_a_bad_mesh(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], quiet: bool
+) -> None:
+    folder = _folder(tmp_path)
     out = tmp_path / "out"
+    out.mkdir()
+    (out / "broken.npz").write_bytes(b"left over from an earlier run")
     argv = ["features", str(folder), "--out", str(out), "--k", "16", "--hks", "4", "--wks", "4"]
-    code = main([*argv, "--workers", "2", "--no-cache", "--quiet"])
+    code = main([*argv, "--workers", "2", "--no-cache", *(["--quiet"] if quiet else [])])
     assert code == 1  # one mesh failed; the others were written
-    assert "failed on" in capsys.readouterr().err
+    captured = capsys.readouterr()
+    printed = captured.out + captured.err
+    # each failure is printed once, with or without the progress bar
+    assert printed.count("declares 3 vertices but holds 1") == 1
+    assert "torchcotan: failed on" in captured.err
+    # the stale output of the mesh that failed is gone: no npz beside a "failed" row
     assert sorted(p.name for p in out.glob("*.npz")) == ["3holes.npz", "octopus-low.npz"]
     with open(out / "summary.csv") as fh:
         rows = {Path(r["file"]).name: r for r in csv.DictReader(fh)}
     assert rows["broken.off"]["status"] == "failed" and "broken.off" in rows["broken.off"]["error"]
-    assert (
-        rows["octopus-low.mesh"]["status"] == "ok" and rows["octopus-low.mesh"]["vertices"] == "452"
-    )
+    V = len(meshio.read(DATA / "octopus-low.mesh").points)
+    assert rows["octopus-low.mesh"]["status"] == "ok" and rows["octopus-low.mesh"][
+        "vertices"
+    ] == str(V)
+
+
+def test_features_k_above_the_vertex_count(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    V = len(meshio.read(DATA / "octopus-low.mesh").points)
+    out = tmp_path / "out"
+    argv = ["features", str(DATA / "octopus-low.mesh"), "--out", str(out), "--no-cache"]
+    assert main([*argv, "--k", str(V + 1), "--quiet"]) == 2  # one mesh: bad input
+    err = capsys.readouterr().err
+    assert f"k = {V + 1} is more than the {V} vertices the mesh's simplices use" in err
+    assert not (out / "octopus-low.npz").exists()
+    # in a folder: that mesh fails with the message, the others go on
+    folder = tmp_path / "meshes"
+    folder.mkdir()
+    small = folder / "small.off"
+    small.write_text("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 3 1\n3 0 2 3\n3 1 3 2\n")
+    (folder / "octopus-low.mesh").write_bytes((DATA / "octopus-low.mesh").read_bytes())
+    argv = ["features", str(folder), "--out", str(out), "--k", "8", "--hks", "2", "--wks", "2"]
+    assert main([*argv, "--no-cache", "--quiet"]) == 1
+    assert "k = 8 is more than the 4 vertices the mesh's simplices use" in capsys.readouterr().err
+    assert sorted(p.name for p in out.glob("*.npz")) == ["octopus-low.npz"]
 
 
 def test_features_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -45,11 +46,40 @@ def test_features_scale_invariant() -> None:
     assert "wks" not in raw and not np.allclose(raw["hks"], a["hks"])
 
 
-def test_k_is_lowered_on_tiny_meshes() -> None:
-    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=torch.float64)
+def test_k_above_the_referenced_vertices_is_refused() -> None:
+    # a tetrahedron's surface and one vertex no face uses
+    verts = torch.tensor(
+        [[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [5, 5, 5]], dtype=torch.float64
+    )
     faces = torch.tensor([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
-    f = mesh_features(verts, faces, k=128, hks=2, wks=2)
-    assert f["evals"].shape == (4,)
+    referenced = torch.unique(faces).numel()
+    for k in (referenced + 1, 128):
+        with pytest.raises(
+            ValueError,
+            match=rf"k = {k} is more than the {referenced} vertices the mesh's simplices use",
+        ):
+            mesh_features(verts, faces, k=k, hks=2, wks=2)
+    f = mesh_features(verts, faces, k=referenced, hks=2, wks=2)
+    assert f["evals"].shape == (referenced,)
+
+
+def test_operators_stage_is_shown_before_it_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import torchcotan.features as features
+
+    seen: list[str] = []
+    real = features.mesh_operators
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        seen.append(capsys.readouterr().err)  # what the bar showed when the stage began
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(features, "mesh_operators", spy)
+    paths = mesh_files(DATA / "octopus-low.mesh")
+    [result] = features_to_files(paths, tmp_path / "out", k=8, hks=2, wks=2, progress=True)
+    assert result.error is None and len(seen) == 1
+    assert "octopus-low.mesh: operators" in seen[0].rsplit("\r", 1)[-1]
 
 
 def test_cache_is_reused(tmp_path: Path) -> None:

@@ -14,11 +14,102 @@ from conftest import DATA
 from torchcotan.io import load_mesh, read_mesh, sample_mesh_path, save_mesh
 
 
+def _obj_lines(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """An independent reading of a triangle OBJ: the ``v`` lines, and ``f`` lines' vertex indices."""
+    lines = path.read_text().splitlines()
+    verts = np.array([ln.split()[1:4] for ln in lines if ln.startswith("v ")], dtype=float)
+    faces = [[int(t.split("/")[0]) for t in ln.split()[1:]] for ln in lines if ln.startswith("f ")]
+    f = np.array(faces)
+    return verts, np.where(f < 0, f + len(verts), f - 1)
+
+
 def test_load_mesh_formats() -> None:
+    ref = meshio.read(DATA / "bunny.mesh")
     verts, tets = load_mesh(DATA / "bunny.mesh", dtype=torch.float32)
-    assert verts.dtype == torch.float32 and tets.shape == (34055, 4)
+    assert verts.dtype == torch.float32 and tets.shape == ref.cells_dict["tetra"].shape
+    v_ref, f_ref = _obj_lines(sample_mesh_path())
     verts, faces = load_mesh(sample_mesh_path())
-    assert verts.shape == (2930, 3) and faces.shape == (5856, 3) and faces.dtype == torch.int64
+    assert faces.dtype == torch.int64
+    np.testing.assert_array_equal(verts.numpy(), v_ref)
+    np.testing.assert_array_equal(faces.numpy(), f_ref)
+
+
+def test_obj_keeps_the_file_vertices(tmp_path: Path) -> None:
+    # texture seams (one v with several vt), an unreferenced vertex, a coincident duplicate,
+    # negative (relative) indices, v/vt/vn and v//vn corners, an object and a group
+    text = """# seams
+o square
+v 0 0 0
+v 1 0 0
+v 9 9 9
+v 1 1 0
+v 0 1 0
+v 1 0 0
+vt 0 0
+vt 1 0
+vt 1 1
+vt 0 1
+vt 0.5 0.5
+vn 0 0 1
+g half
+f 1/1/1 2/2/1 4/3/1
+f 1//1 4//1 5//1
+f -1/4 -2/5 -5/1
+"""
+    path = tmp_path / "seams.obj"
+    path.write_text(text)
+    v_ref, f_ref = _obj_lines(path)
+    m = read_mesh(path)
+    np.testing.assert_array_equal(m.verts.numpy(), v_ref)
+    np.testing.assert_array_equal(m.simplices.numpy(), f_ref)
+    unreferenced = len(v_ref) - len(np.unique(f_ref))
+    duplicates = len(v_ref) - len(np.unique(v_ref, axis=0))
+    assert (m.unreferenced_verts, m.duplicate_verts) == (unreferenced, duplicates) == (1, 1)
+
+
+def test_spot_obj_in_file_order_matches_trimesh() -> None:
+    import trimesh
+
+    # trimesh keeps the file's vertex order when asked to (its default splits at the UV seams)
+    ref = trimesh.load(sample_mesh_path(), process=False, maintain_order=True, skip_materials=True)
+    verts, faces = load_mesh(sample_mesh_path())
+    np.testing.assert_array_equal(verts.numpy(), ref.vertices)
+    np.testing.assert_array_equal(faces.numpy(), ref.faces)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".off", ".ply", ".vtu", ".mesh"])
+def test_unreferenced_and_duplicate_vertices_are_kept_and_reported(
+    tmp_path: Path, suffix: str
+) -> None:
+    verts, faces = load_mesh(DATA / "3holes.off")
+    rng = np.random.default_rng(0)
+    # three unreferenced vertices and two vertices at an earlier vertex's position, shuffled in
+    extra = np.concatenate([rng.normal(size=(3, 3)), verts[[5, 17]].numpy()])
+    order = rng.permutation(len(verts) + len(extra))
+    all_verts = np.concatenate([verts.numpy(), extra])[order]
+    new_index = np.argsort(order)  # old position -> new position
+    all_faces = new_index[faces.numpy()]
+    path = tmp_path / f"extra{suffix}"
+    save_mesh(path, torch.from_numpy(all_verts), torch.from_numpy(all_faces))
+    m = read_mesh(path)
+    np.testing.assert_allclose(m.verts.numpy(), all_verts, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(m.simplices.numpy(), all_faces)
+    unreferenced = len(all_verts) - len(np.unique(all_faces))
+    duplicates = len(all_verts) - len(np.unique(m.verts.numpy(), axis=0))
+    assert (m.unreferenced_verts, m.duplicate_verts) == (unreferenced, duplicates)
+    assert unreferenced >= 3 and duplicates >= 2
+    assert f"{unreferenced} unreferenced vertices" in m.report
+    assert f"{duplicates} duplicate vertices" in m.report
+
+
+def test_stl_corners_are_merged_and_said(tmp_path: Path) -> None:
+    verts, faces = load_mesh(sample_mesh_path())
+    save_mesh(tmp_path / "s.stl", verts, faces)
+    m = read_mesh(tmp_path / "s.stl")
+    corners = 3 * faces.shape[0]
+    assert m.verts.shape == verts.shape and m.merged_corners == corners
+    assert f"STL: {corners} corners merged into {verts.shape[0]} vertices" in m.report
+    assert m.duplicate_verts == 0
 
 
 def test_mixed_cells_use_the_highest_dimension_and_say_so(caplog: pytest.LogCaptureFixture) -> None:
@@ -45,14 +136,7 @@ def test_non_simplex_cells_are_named(tmp_path: Path) -> None:
     meshio.write(hexes, meshio.Mesh(cube, [("hexahedron", [[0, 1, 3, 2, 4, 5, 7, 6]])]))
     with pytest.raises(ValueError, match=r"found \['hexahedron'\]"):
         load_mesh(hexes)
-    # hexahedra beside tetrahedra: the tets are used, the hexes reported as ignored
-    mixed = tmp_path / "mixed.vtu"
-    meshio.write(
-        mixed,
-        meshio.Mesh(cube, [("hexahedron", [[0, 1, 3, 2, 4, 5, 7, 6]]), ("tetra", [[0, 1, 2, 4]])]),
-    )
-    m = read_mesh(mixed)
-    assert m.simplices.tolist() == [[0, 1, 2, 4]] and "ignored 1 hexahedron" in m.report
+    # hexahedra beside tetrahedra are refused: tests/test_io_damaged.py
 
 
 def test_read_errors(tmp_path: Path) -> None:
@@ -109,7 +193,7 @@ def test_save_errors(tmp_path: Path) -> None:
     for suffix in (".obj", ".msh"):
         with pytest.raises(ValueError, match=rf"\{suffix} files cannot hold per-vertex fields"):
             save_mesh(tmp_path / f"a{suffix}", verts, faces, {"u": verts[:, 0]})
-    with pytest.raises(ValueError, match=r"field 'u' must have shape \(2930,\)"):
+    with pytest.raises(ValueError, match=rf"field 'u' must have shape \({verts.shape[0]},\)"):
         save_mesh(tmp_path / "a.vtu", verts, faces, {"u": verts[:10, 0]})
     with pytest.raises(ValueError, match="got n = 4 simplices"):
         save_mesh(tmp_path / "a.vtu", torch.zeros(5, 4), torch.tensor([[0, 1, 2, 3, 4]]))

@@ -4,7 +4,8 @@
     torchcotan features [MESH_OR_FOLDER] --k 128 --hks 16 --wks 16 --out DIR [--workers N]
     torchcotan render [MESH] --field hks:4 --out picture.png [--cut z:0.5] [--no-spectrum]
 
-Exit codes: 0 success; 1 some meshes of a folder failed (the rest were written); 2 bad input.
+Exit codes: 0 success; 1 some meshes of a folder failed (the rest were written); 2 bad input
+(bad arguments, an unreadable mesh, ``--k`` above a single mesh's vertex count).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from pathlib import Path
 
 import torch
 
+from . import __version__
 from .io import read_mesh, sample_mesh_path
 
 
@@ -27,11 +29,31 @@ def _source(path: str | None) -> tuple[str, str]:
     return path, ""
 
 
+def _one_file(command: str, path: str | None) -> tuple[str, str]:
+    """The mesh of ``info`` and ``render``: one file (a folder is for ``features``)."""
+    source, note = _source(path)
+    if Path(source).is_dir():
+        raise ValueError(
+            f"{command} takes one mesh file, got a folder: {source!r} "
+            "(torchcotan features takes folders)"
+        )
+    return source, note
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    """Refuse bad numbers before any work (exit code 2)."""
+    minimum = {"k": 2, "hks": 0, "wks": 0, "workers": 1}
+    for name, low in minimum.items():
+        value = getattr(args, name, None)
+        if value is not None and value < low:
+            raise ValueError(f"--{name} must be an integer >= {low}, got {value}")
+
+
 def _info(path: str | None) -> int:
     from .quality import SLIVER_DEGREES, mesh_report
     from .simplex_mesh import SimplexMesh
 
-    source, note = _source(path)
+    source, note = _one_file("info", path)
     loaded = read_mesh(source)
     verts, simplices = loaded.verts, loaded.simplices
     mesh = SimplexMesh(simplices, verts.shape[0])  # the first call may compile the kernels
@@ -51,6 +73,9 @@ def _info(path: str | None) -> int:
     lines = [
         f"mesh            {source}{note}",
         f"cells           {loaded.report}",
+        f"file vertices   {loaded.unreferenced_verts} unreferenced vertices, "
+        f"{loaded.duplicate_verts} duplicate vertices (at an earlier vertex's position), "
+        f"{loaded.duplicate_simplices} duplicate simplices",
         f"dimension       n = {r.n} simplices in R^{r.ambient_dim}",
         f"counts          {r.num_verts} vertices, {r.num_edges} edges, {r.num_simplices} simplices",
         f"boundary        {r.boundary_faces} faces, {r.boundary_verts} vertices; "
@@ -75,7 +100,13 @@ def _info(path: str | None) -> int:
 
 
 def _features(args: argparse.Namespace) -> int:
-    from .features import default_cache_dir, features_to_files, mesh_files
+    from tqdm.auto import tqdm
+
+    from .features import FeatureResult, default_cache_dir, features_to_files, mesh_files
+
+    def report(result: FeatureResult) -> None:  # each failure once, as it comes, under the bar
+        if result.error is not None:
+            tqdm.write(f"torchcotan: failed on {result.path}: {result.error}", file=sys.stderr)
 
     source, note = _source(args.mesh)
     paths = mesh_files(source)
@@ -92,20 +123,22 @@ def _features(args: argparse.Namespace) -> int:
         cache_dir=cache,
         workers=workers,
         progress=not args.quiet,
+        on_result=report,
     )
     failed = [r for r in results if r.error is not None]
     print(f"wrote {len(results) - len(failed)} of {len(results)} to {args.out} (summary.csv)")
-    for r in failed:
-        print(f"torchcotan: failed on {r.path}: {r.error}", file=sys.stderr)
+    if len(results) == 1 and failed and failed[0].bad_input:
+        return 2  # the one mesh cannot be done as asked: bad input (summary.csv says why)
     return 1 if failed else 0
 
 
 def _render(args: argparse.Namespace) -> int:
     from .render import render
 
-    source, note = _source(args.mesh)
+    source, note = _one_file("render", args.mesh)
     loaded = read_mesh(source)
     verts, simplices = loaded.verts, loaded.simplices
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     render(
         args.out,
         verts,
@@ -129,6 +162,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="torchcotan",
         description="The n-dimensional cotan Laplacian: mesh statistics, spectral features, pictures.",
     )
+    parser.add_argument("--version", action="version", version=f"torchcotan {__version__}")
     sub = parser.add_subparsers(dest="command")
     default = "a mesh file (default: the bundled sample, spot)"
     info = sub.add_parser("info", help="counts, boundary, components, volume and quality")
@@ -136,7 +170,9 @@ def _parser() -> argparse.ArgumentParser:
 
     feats = sub.add_parser("features", help="eigenbasis, HKS and WKS per mesh into .npz files")
     feats.add_argument("mesh", nargs="?", help="a mesh file or a folder of them (default: spot)")
-    feats.add_argument("--out", default="features", help="output folder (default: ./features)")
+    feats.add_argument(
+        "--out", default="features", help="output folder, created if missing (default: ./features)"
+    )
     feats.add_argument("--k", type=int, default=128, help="eigenpairs (default 128)")
     feats.add_argument("--hks", type=int, default=16, help="HKS times (default 16, 0: none)")
     feats.add_argument("--wks", type=int, default=16, help="WKS energies (default 16, 0: none)")
@@ -156,7 +192,9 @@ def _parser() -> argparse.ArgumentParser:
         help="hks:I, wks:I, evec:I, mean-curvature, mass, x, y, z (default hks:4)",
     )
     rend.add_argument(
-        "--out", default="torchcotan.png", help="picture file (default ./torchcotan.png)"
+        "--out",
+        default="torchcotan.png",
+        help="picture file; missing folders are created (default ./torchcotan.png)",
     )
     rend.add_argument(
         "--k", type=int, default=64, help="eigenpairs for spectral fields (default 64)"
@@ -176,11 +214,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     command = args.command or "info"
     try:
+        _check_args(args)
         if command == "info":
             return _info(getattr(args, "mesh", None))
         if command == "features":
             return _features(args)
         return _render(args)
-    except (FileNotFoundError, ValueError) as err:
+    except (OSError, ValueError) as err:  # OSError: a missing file, an --out that cannot be made
         print(f"torchcotan: {err}", file=sys.stderr)
         return 2

@@ -2,9 +2,14 @@
 
 ``surface(verts, simplices, cut=None)`` gives the triangles to draw, ``plot_field(ax, ...)`` and
 ``plot_spectrum(ax, evals, ...)`` draw into matplotlib axes (for notebooks),
-``field_values(spec, ...)`` evaluates a field named like ``"hks:4"``, and ``render(...)`` makes
-the picture ``torchcotan render`` writes. Only ``matplotlib.figure.Figure`` is used, so no display
-or pyplot backend is needed.
+``field_values(spec, ...)`` evaluates a field named like ``"hks:4"``, ``render_figure(...)`` makes
+the picture ``torchcotan render`` writes and ``render(out, ...)`` writes it. Only
+``matplotlib.figure.Figure`` is used, so no display or pyplot backend is needed.
+
+The model is always wholly in view (the camera zoom is fitted to the projected vertices, with
+equal scale on all axes); ``mean-curvature`` is coloured between its 2nd and 98th percentiles,
+so that a few spikes do not make it one flat colour; the spectrum is drawn beside Weyl's law with
+its boundary term for meshes with a boundary (``weyl_eigenvalues``).
 """
 
 from __future__ import annotations
@@ -17,9 +22,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .topology import simplex_facets
+from .topology import boundary_facets, simplex_facets
 
 FIELDS = ("hks:I", "wks:I", "evec:I", "mean-curvature", "mass", "x", "y", "z")
+# fields coloured between percentiles of their values rather than their extremes
+ROBUST_PERCENTILES = {"mean-curvature": (2.0, 98.0)}
+_ZOOM = 1.25  # the largest camera zoom: compact models fill the picture at this
+_FILL = 0.95  # the share of the axes' width and height the model may take at most
 
 
 def _np(t: Tensor | np.ndarray) -> np.ndarray:
@@ -122,6 +131,33 @@ def field_values(
     return _np(f(evals, evecs, 16, mass=mass)[:, i])
 
 
+def colour_limits(
+    values: np.ndarray,
+    percentiles: tuple[float, float] | None = None,
+    symmetric: bool = False,
+) -> tuple[float, float]:
+    """The colour range of ``values``: their finite minimum and maximum, or with ``percentiles``
+    ``(low, high)`` those percentiles (robust to a few outliers); ``symmetric`` widens the range
+    to ``(-a, a)`` around zero. (0, 1) when no value is finite."""
+    if percentiles is not None:
+        low, high = percentiles
+        if not 0 <= low < high <= 100:
+            raise ValueError(
+                f"percentiles must be (low, high) with 0 <= low < high <= 100, got {percentiles}"
+            )
+    vals = np.asarray(values, dtype=np.float64)
+    finite = vals[np.isfinite(vals)]
+    if not finite.size:
+        return 0.0, 1.0
+    if percentiles is None:
+        lo, hi = float(finite.min()), float(finite.max())
+    else:
+        lo, hi = (float(x) for x in np.percentile(finite, percentiles))
+    if symmetric:
+        lo, hi = -max(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+    return lo, hi
+
+
 def plot_field(
     ax: Any,
     verts: Tensor | np.ndarray,
@@ -133,12 +169,15 @@ def plot_field(
     up: str = "y",
     shade: bool = True,
     symmetric: bool = False,
+    limits: tuple[float, float] | None = None,
 ) -> Any:
     """Draw triangles on a 3D axes, coloured by per-vertex ``values`` (face means), with
     Lambertian shading from a light at the camera. ``up`` names the coordinate axis drawn
     vertically ("y" suits most graphics meshes, such as spot and the bunny); ``symmetric``
-    centres the colour range on zero (eigenfunctions). Returns the
-    ScalarMappable for a colourbar."""
+    centres the colour range on zero (eigenfunctions); ``limits`` gives the colour range
+    (default: ``colour_limits(values, symmetric=symmetric)``; values beyond it take the end
+    colours). The axes have equal scale and the camera zoom is fitted so that every drawn vertex
+    is inside the axes, however elongated the model. Returns the ScalarMappable for a colourbar."""
     from matplotlib import cm, colors
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -153,10 +192,7 @@ def plot_field(
     if values is None:
         values = np.zeros(len(v))
     vals = np.asarray(values, dtype=np.float64)
-    finite = vals[np.isfinite(vals)]
-    lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
-    if symmetric:
-        lo, hi = -max(abs(lo), abs(hi)), max(abs(lo), abs(hi))
+    lo, hi = limits if limits is not None else colour_limits(vals, symmetric=symmetric)
     norm = colors.Normalize(lo, hi if hi > lo else lo + 1.0)
     mappable = cm.ScalarMappable(norm=norm, cmap=cmap)
     rgba = mappable.to_rgba(vals[faces].mean(1))
@@ -168,38 +204,174 @@ def plot_field(
         intensity = 0.35 + 0.65 * np.abs(normal @ light)
         rgba[:, :3] *= intensity[:, None]
     ax.add_collection3d(Poly3DCollection(tri, facecolors=rgba, edgecolors="none"))
-    lo3, hi3 = v.min(0), v.max(0)
-    span = np.maximum(hi3 - lo3, 1e-3 * (hi3 - lo3).max())
+    drawn = v[np.unique(faces)] if len(faces) else v
+    lo3, hi3 = drawn.min(0), drawn.max(0)
+    span = np.maximum(hi3 - lo3, 1e-3 * max(float((hi3 - lo3).max()), 1e-300))
     ax.set_xlim(lo3[0], lo3[0] + span[0])
     ax.set_ylim(lo3[1], lo3[1] + span[1])
     ax.set_zlim(lo3[2], lo3[2] + span[2])
-    ax.set_box_aspect(tuple(span), zoom=1.25)
     ax.view_init(elev=elev, azim=azim)
+    _fit_zoom(ax, drawn, span)
     ax.set_axis_off()
     return mappable
 
 
+def _fit_zoom(ax: Any, points: np.ndarray, span: np.ndarray) -> None:
+    """Box aspect ``span`` (equal scale on all axes) with the largest zoom up to ``_ZOOM`` at
+    which every point projects inside ``_FILL`` of the axes.
+
+    matplotlib scales the box so that its diagonal, not its longest side, is constant: seen along
+    its length an elongated box would leave the axes at a fixed zoom. The projection grows about
+    linearly with the zoom (exactly so without perspective), so a few corrections converge.
+    """
+    from mpl_toolkits.mplot3d import proj3d
+
+    zoom = _ZOOM
+    for _ in range(6):
+        ax.set_box_aspect(tuple(span), zoom=zoom)
+        xs, ys, _ = proj3d.proj_transform(points[:, 0], points[:, 1], points[:, 2], ax.get_proj())
+        frac = ax.transLimits.transform(np.column_stack([xs, ys]))  # axes fractions, 0..1
+        reach = 2 * float(np.abs(frac - 0.5).max())  # 1: touching an edge of the axes
+        if reach <= _FILL and (zoom >= _ZOOM or reach > 0.98 * _FILL):
+            return
+        zoom = min(_ZOOM, zoom * _FILL / max(reach, 1e-12) * 0.995)
+    ax.set_box_aspect(tuple(span), zoom=zoom)
+
+
+def _unit_ball(n: int) -> float:
+    return math.pi ** (n / 2) / math.gamma(n / 2 + 1)
+
+
+def weyl_eigenvalues(count: int, volume: float, n: int, boundary: float = 0.0) -> np.ndarray:
+    """Weyl's law for the Neumann problem: ``lambda_k`` for k = 0 .. count - 1 from ``N(lambda_k) = k``,
+
+        N(lambda) = omega_n vol lambda^(n/2) / (2 pi)^n
+                    + omega_(n-1) |boundary| lambda^((n-1)/2) / (4 (2 pi)^(n-1)),
+
+    omega_n the volume of the unit n-ball, vol the n-volume, |boundary| the (n-1)-volume of the
+    boundary (0: the first term alone, ``lambda_k = 4 pi^2 (k / (omega_n vol))^(2/n)``). N is
+    increasing, so the root is found by bisection between 0 and the one-term value.
+    """
+    if not (isinstance(volume, (int, float)) and volume > 0 and math.isfinite(volume)):
+        raise ValueError(f"volume must be a positive number, got {volume}")
+    if boundary < 0 or not math.isfinite(boundary):
+        raise ValueError(f"boundary must be a number >= 0, got {boundary}")
+    k = np.arange(count, dtype=np.float64)
+    a = _unit_ball(n) * volume / (2 * math.pi) ** n
+    one_term = (k / a) ** (2 / n)
+    if boundary == 0:
+        return one_term
+    b = _unit_ball(n - 1) * boundary / (4 * (2 * math.pi) ** (n - 1))
+    lo, hi = np.zeros_like(k), one_term  # N(one_term) >= k: the root lies below it
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        below = a * mid ** (n / 2) + b * mid ** ((n - 1) / 2) < k
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+    return 0.5 * (lo + hi)
+
+
+def boundary_measure(verts: Tensor, simplices: Tensor) -> float:
+    """The (n-1)-volume of the boundary: the sum over the facets that belong to one simplex
+    (their number for curves, n = 1; 0 for a closed mesh)."""
+    from .functional.laplacian import simplex_volumes
+
+    facets = boundary_facets(torch.as_tensor(simplices))
+    if facets.shape[0] == 0:
+        return 0.0
+    if facets.shape[1] == 1:
+        return float(facets.shape[0])
+    return float(simplex_volumes(torch.as_tensor(verts).double(), facets).sum())
+
+
 def plot_spectrum(
-    ax: Any, evals: Tensor | np.ndarray, total_volume: float | None = None, n: int = 2
+    ax: Any,
+    evals: Tensor | np.ndarray,
+    total_volume: float | None = None,
+    n: int = 2,
+    boundary_measure: float | None = None,
 ) -> None:
-    """Eigenvalue against index; with the total n-volume, Weyl's law
-    ``lambda_k ~ 4 pi^2 (k / (omega_n vol))^(2/n)`` beside it (omega_n: unit-ball volume)."""
+    """Eigenvalue against index; with the total n-volume, Weyl's law beside it
+    (``weyl_eigenvalues``): the volume term, and with a ``boundary_measure`` > 0 the boundary
+    term too. The legend says which terms are drawn."""
     ev = _np(evals)
     idx = np.arange(len(ev))
     ax.plot(idx, ev, ".", ms=3, label="eigenvalues")
     if total_volume is not None and total_volume > 0:
-        omega = math.pi ** (n / 2) / math.gamma(n / 2 + 1)
+        boundary = float(boundary_measure or 0.0)
+        terms = "volume + boundary terms" if boundary > 0 else "volume term"
         ax.plot(
             idx,
-            4 * math.pi**2 * (idx / (omega * total_volume)) ** (2 / n),
+            weyl_eigenvalues(len(ev), float(total_volume), n, boundary),
             "-",
             lw=1,
-            label="Weyl's law",
+            label=f"Weyl's law ({terms})",
         )
         ax.legend(loc="upper left", fontsize=8)
     ax.set_xlabel("index k")
     ax.set_ylabel("eigenvalue")
     ax.set_title("spectrum of L phi = lambda M phi", fontsize=9)
+
+
+def render_figure(
+    verts: Tensor,
+    simplices: Tensor,
+    field: str = "hks:4",
+    k: int = 64,
+    spectrum: bool = True,
+    cut: str | None = None,
+    cmap: str | None = None,
+    elev: float = 20.0,
+    azim: float = -60.0,
+    up: str = "y",
+    title: str | None = None,
+) -> Any:
+    """The picture of ``field`` on the mesh (and its spectrum beside it) as a matplotlib Figure.
+
+    ``field`` as for ``field_values``; eigenfunctions get a diverging colour map centred on zero
+    unless ``cmap`` is given (default otherwise: viridis); the fields of ``ROBUST_PERCENTILES``
+    (mean-curvature) are coloured between those percentiles. See ``plot_field`` for the camera.
+    The spectrum needs ``k`` at most the number of vertices the simplices use (ValueError)."""
+    from matplotlib.figure import Figure
+
+    from .features import mesh_operators
+    from .simplex_mesh import SimplexMesh
+
+    faces = surface(verts, simplices, cut)
+    name = field.split(":")[0]
+    needs_spectrum = spectrum or name in ("hks", "wks", "evec")
+    evals = evecs = mass = None
+    if needs_spectrum:
+        ops = mesh_operators(verts, simplices, k)
+        evals, evecs, mass = ops.evals, ops.evecs, ops.mass
+    values = field_values(field, verts.double(), simplices, evals, evecs, mass)
+    fig = Figure(figsize=(9.0, 4.2) if spectrum else (5.0, 4.2))
+    ax = fig.add_subplot(1, 2 if spectrum else 1, 1, projection="3d")
+    signed = name == "evec"
+    limits = None
+    if name in ROBUST_PERCENTILES:
+        limits = colour_limits(values, ROBUST_PERCENTILES[name], symmetric=signed)
+    mappable = plot_field(
+        ax,
+        verts,
+        faces,
+        values,
+        cmap=cmap or ("coolwarm" if signed else "viridis"),
+        elev=elev,
+        azim=azim,
+        up=up,
+        symmetric=signed,
+        limits=limits,
+    )
+    fig.colorbar(mappable, ax=ax, shrink=0.6, label=field)
+    ax.set_title(title or field, fontsize=9)
+    if spectrum and evals is not None:
+        mesh = SimplexMesh(simplices, verts.shape[0])
+        vol = float(mesh.simplex_volumes(verts.double()).sum())
+        plot_spectrum(
+            fig.add_subplot(1, 2, 2), evals, vol, mesh.n, boundary_measure(verts, simplices)
+        )
+    fig.tight_layout()
+    return fig
 
 
 def render(
@@ -217,41 +389,18 @@ def render(
     title: str | None = None,
     dpi: int = 150,
 ) -> None:
-    """Write a picture of ``field`` on the mesh (and its spectrum beside it) to ``out``.
-
-    ``field`` as for ``field_values``; eigenfunctions get a diverging colour map centred on zero
-    unless ``cmap`` is given (default otherwise: viridis). See ``plot_field`` for the camera."""
-    from matplotlib.figure import Figure
-
-    from .features import mesh_operators
-    from .simplex_mesh import SimplexMesh
-
-    faces = surface(verts, simplices, cut)
-    needs_spectrum = spectrum or field.split(":")[0] in ("hks", "wks", "evec")
-    evals = evecs = mass = None
-    if needs_spectrum:
-        ops = mesh_operators(verts, simplices, k)
-        evals, evecs, mass = ops.evals, ops.evecs, ops.mass
-    values = field_values(field, verts.double(), simplices, evals, evecs, mass)
-    fig = Figure(figsize=(9.0, 4.2) if spectrum else (5.0, 4.2))
-    ax = fig.add_subplot(1, 2 if spectrum else 1, 1, projection="3d")
-    signed = field.startswith("evec")
-    mappable = plot_field(
-        ax,
+    """Write ``render_figure(...)`` to ``out`` (its folder must exist; the CLI creates it)."""
+    fig = render_figure(
         verts,
-        faces,
-        values,
-        cmap=cmap or ("coolwarm" if signed else "viridis"),
+        simplices,
+        field=field,
+        k=k,
+        spectrum=spectrum,
+        cut=cut,
+        cmap=cmap,
         elev=elev,
         azim=azim,
         up=up,
-        symmetric=signed,
+        title=title,
     )
-    fig.colorbar(mappable, ax=ax, shrink=0.6, label=field)
-    ax.set_title(title or field, fontsize=9)
-    if spectrum and evals is not None:
-        mesh = SimplexMesh(simplices, verts.shape[0])
-        vol = float(mesh.simplex_volumes(verts.double()).sum())
-        plot_spectrum(fig.add_subplot(1, 2, 2), evals, vol, mesh.n)
-    fig.tight_layout()
     fig.savefig(out, dpi=dpi)
