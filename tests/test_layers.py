@@ -20,9 +20,8 @@ PACKAGE = Path(torchcotan.__file__).parent
 LAYERS = [
     ["_checks", "_backend", "kernels", "kernels.*", "topology", "meshes"],
     ["linalg", "linalg.*"],
-    ["simplex_mesh"],
+    ["simplex_mesh", "operators"],
     ["functional", "functional.*", "packing"],
-    ["operators"],
     ["nn", "nn.*", "cleaning"],
     ["io", "quality", "features", "render", "cli", "__main__", "examples", "examples.*"],
 ]

@@ -338,3 +338,18 @@ def test_sparse_path_finds_every_copy_of_a_multiple_eigenvalue() -> None:
     M = dense(tc.mass_matrix(verts, faces))
     ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 19))
     np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-10, atol=1e-10)
+
+
+def test_float32_input_is_solved_in_float64() -> None:
+    # rounded to float32, L's rows do not sum to zero: the null space given to the block solver
+    # must still be exact (this raised "L @ nullspace is not zero" on spot)
+    verts, faces = load("spot.obj")
+    evals32, evecs32 = tc.laplacian_eigs(verts.float(), faces, k=24)
+    evals, _ = tc.laplacian_eigs(verts, faces, k=24)
+    assert evals32.dtype == evecs32.dtype == torch.float32
+    torch.testing.assert_close(evals32.double(), evals, rtol=1e-5, atol=1e-6)
+    ops = tc.compute_operators(verts.float(), faces, k=24)
+    assert ops.evecs.dtype == torch.float32 and bool(torch.isfinite(ops.evecs).all())
+    v = verts.float().requires_grad_(True)
+    tc.laplacian_eigs(v, faces, k=4).evals.sum().backward()
+    assert v.grad is not None and v.grad.dtype == torch.float32

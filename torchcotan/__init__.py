@@ -9,6 +9,7 @@ from ._backend import get_backend, use_backend
 from .functional import (
     Eigenpairs,
     apply_laplacian,
+    compute_operators,
     cotan_laplacian,
     cotan_laplacian_intrinsic,
     cotan_weights,
@@ -25,7 +26,7 @@ from .functional import (
     wave_kernel_signature,
 )
 from .kernels.edges import simplex_edge_order
-from .operators import Operators, compute_operators
+from .operators import Operators, PackedOperators, pack_operators
 from .packing import PackedMeshes, pack
 from .simplex_mesh import SimplexMesh
 
@@ -35,6 +36,7 @@ __all__ = [
     "Eigenpairs",
     "Operators",
     "PackedMeshes",
+    "PackedOperators",
     "SimplexMesh",
     "__version__",
     "apply_laplacian",
@@ -52,6 +54,7 @@ __all__ = [
     "mass_matrix",
     "nn",
     "pack",
+    "pack_operators",
     "simplex_edge_order",
     "simplex_volumes",
     "solve_shifted",

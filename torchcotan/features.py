@@ -22,7 +22,8 @@ wks_sigma       ()            band width ``7 (e_max - e_min) / W``
 scale_invariant ()            bool: HKS/WKS normalised by total mass (and heat trace)
 ==============  ============  ==================================================================
 
-``k`` is lowered to the number of vertices with positive mass on small meshes.
+``k`` must be at most the number of vertices the simplices use (a ValueError otherwise: it is
+not lowered, so a mistyped ``k`` does not start a huge dense solve).
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .functional.precompute import compute_operators
 from .functional.signatures import (
     default_energies,
     default_times,
@@ -46,7 +48,7 @@ from .functional.signatures import (
     wave_kernel_signature,
 )
 from .io import MESH_SUFFIXES, load_mesh
-from .operators import Operators, compute_operators
+from .operators import Operators
 
 STAGES = ("load", "operators", "features", "save")
 
@@ -77,11 +79,21 @@ def mesh_operators(
     k: int = 128,
     cache_dir: str | os.PathLike[str] | None = None,
 ) -> Operators:
-    """``compute_operators`` in float64 with k lowered to the referenced vertices if needed."""
+    """``compute_operators`` in float64.
+
+    Raises:
+        ValueError: k not an int >= 2, or more than the vertices the simplices use (unreferenced
+            vertices have zero mass and no eigenfunctions of their own).
+    """
     if isinstance(k, bool) or not isinstance(k, int) or k < 2:
         raise ValueError(f"k must be an int >= 2, got {k!r}")
     referenced = torch.unique(simplices).numel()
-    return compute_operators(verts.double(), simplices, k=min(k, referenced), cache_dir=cache_dir)
+    if k > referenced:
+        raise ValueError(
+            f"k = {k} is more than the {referenced} vertices the mesh's simplices use; "
+            f"ask for at most {referenced} eigenpairs"
+        )
+    return compute_operators(verts.double(), simplices, k=k, cache_dir=cache_dir)
 
 
 def features_from_operators(
@@ -120,13 +132,19 @@ def features_from_operators(
 
 @dataclass(frozen=True)
 class FeatureResult:
-    """The outcome for one mesh file: ``out`` the written file, or ``error`` why it failed."""
+    """The outcome for one mesh file: ``out`` the written file, or ``error`` why it failed.
+
+    ``bad_input`` tells a failure caused by the file or the options (a ValueError or a missing
+    file: an unreadable mesh, k above its vertex count) from one of the machine (memory, a
+    worker process that died).
+    """
 
     path: Path
     out: Path | None
     error: str | None
     num_verts: int
     seconds: float
+    bad_input: bool = False
 
 
 def mesh_files(path: str | os.PathLike[str]) -> list[Path]:
@@ -148,30 +166,41 @@ def _one(
     path: Path,
     out_dir: Path,
     options: dict[str, Any],
-    report: Callable[[str, str], None],
+    report: Callable[[str, str, bool], None],
 ) -> FeatureResult:
+    """One mesh through the stages; ``report(name, stage, done)`` before and after each."""
     t0 = time.perf_counter()
     V = 0
+    name = path.name
     try:
+        report(name, "load", False)
         verts, simplices = load_mesh(path)
         V = int(verts.shape[0])
-        report(path.name, "load")
+        report(name, "load", True)
+        report(name, "operators", False)
         ops = mesh_operators(verts, simplices, options["k"], options["cache_dir"])
-        report(path.name, "operators")
+        report(name, "operators", True)
+        report(name, "features", False)
         feats = features_from_operators(
             ops, verts, simplices, options["hks"], options["wks"], options["scale_invariant"]
         )
-        report(path.name, "features")
+        report(name, "features", True)
+        report(name, "save", False)
         target = out_dir / f"{path.stem}.npz"
         tmp = out_dir / f".{path.stem}.tmp.npz"
         arrays: dict[str, Any] = feats
         np.savez(tmp, **arrays)
         os.replace(tmp, target)
-        report(path.name, "save")
+        report(name, "save", True)
         return FeatureResult(path, target, None, V, time.perf_counter() - t0)
     except Exception as err:  # one bad mesh must not stop the others: report it
         return FeatureResult(
-            path, None, f"{type(err).__name__}: {err}", V, time.perf_counter() - t0
+            path,
+            None,
+            f"{type(err).__name__}: {err}",
+            V,
+            time.perf_counter() - t0,
+            bad_input=isinstance(err, (ValueError, FileNotFoundError)),
         )
 
 
@@ -191,7 +220,7 @@ def _worker_init(queue: Any) -> None:
 
 
 def _worker(path: Path, out_dir: Path, options: dict[str, Any]) -> FeatureResult:
-    return _one(path, out_dir, options, lambda name, stage: _queue.put((name, stage)))
+    return _one(path, out_dir, options, lambda *event: _queue.put(event))
 
 
 def features_to_files(
@@ -205,6 +234,7 @@ def features_to_files(
     cache_dir: str | os.PathLike[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    on_result: Callable[[FeatureResult], None] | None = None,
 ) -> list[FeatureResult]:
     """Write ``OUT/<stem>.npz`` for each mesh file and ``OUT/summary.csv`` (one row per file).
 
@@ -213,10 +243,15 @@ def features_to_files(
         out_dir: created if missing.
         k, hks, wks, scale_invariant, cache_dir: as for ``mesh_features``.
         workers: processes; 1 works in this process, more spawn a pool (one torch thread each).
-        progress: a tqdm bar over meshes and their stages (load, operators, features, save).
+        progress: a tqdm bar over meshes and their stages (load, operators, features, save);
+            the postfix names the mesh and the stage it is in as the stage begins.
+        on_result: called with each mesh's ``FeatureResult`` as it is done (in this process),
+            for example to print failures as they come; nothing is printed here.
 
     Returns:
-        One ``FeatureResult`` per path, in order. Failures are recorded, not raised.
+        One ``FeatureResult`` per path, in order. Failures are recorded, not raised; a failed
+        mesh leaves no ``<stem>.npz`` (one from an earlier run is deleted), so every file in
+        OUT matches an "ok" row of summary.csv.
     """
     from tqdm.auto import tqdm
 
@@ -233,15 +268,24 @@ def features_to_files(
     options["cache_dir"] = None if cache_dir is None else str(cache_dir)
     bar = tqdm(total=len(paths) * len(STAGES), disable=not progress, unit="stage")
 
-    def advance(name: str, stage: str) -> None:
-        bar.set_postfix_str(f"{name}: {stage}", refresh=False)
-        bar.update(1)
+    def advance(name: str, stage: str, done: bool) -> None:
+        if done:
+            bar.update(1)
+        else:  # shown now, before a stage that may take minutes
+            bar.set_postfix_str(f"{name}: {stage}", refresh=True)
+
+    def finish(result: FeatureResult) -> None:
+        if result.error is not None:  # no stale output beside a "failed" row
+            (out / f"{result.path.stem}.npz").unlink(missing_ok=True)
+            (out / f".{result.path.stem}.tmp.npz").unlink(missing_ok=True)
+        if on_result is not None:
+            on_result(result)
 
     results: list[FeatureResult] = []
     if workers == 1 or len(paths) == 1:
         for p in paths:
             results.append(_one(p, out, options, advance))
-            _finish(bar, results[-1])
+            finish(results[-1])
     else:
         import multiprocessing as mp
 
@@ -263,7 +307,7 @@ def features_to_files(
                     for f, p in futures.items():
                         if p not in done and f.done():
                             done[p] = _outcome(f, p)
-                            _finish(bar, done[p])
+                            finish(done[p])
                     time.sleep(0.05)
                 _drain(queue, advance)
                 results = [done[p] for p in paths]
@@ -282,20 +326,15 @@ def _outcome(future: Future[FeatureResult], path: Path) -> FeatureResult:
         )
 
 
-def _drain(queue: Any, advance: Callable[[str, str], None]) -> None:
+def _drain(queue: Any, advance: Callable[[str, str, bool], None]) -> None:
     import queue as q
 
     while True:
         try:
-            name, stage = queue.get_nowait()
+            name, stage, done = queue.get_nowait()
         except q.Empty:
             return
-        advance(name, stage)
-
-
-def _finish(bar: Any, result: FeatureResult) -> None:
-    if result.error is not None and not bar.disable:
-        bar.write(f"failed: {result.path}: {result.error}")
+        advance(name, stage, done)
 
 
 def _write_summary(path: Path, results: Sequence[FeatureResult]) -> None:

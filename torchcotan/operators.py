@@ -1,29 +1,23 @@
-"""``Operators``: everything a diffusion network needs from a mesh, computed once, cacheable.
+"""``Operators`` (one mesh) and ``PackedOperators`` (a batch): what a diffusion network needs
+from meshes, as plain tensors computed once (``torchcotan.compute_operators``), cacheable,
+pickle and ``DataLoader`` safe, movable between devices with ``.to``.
 
-Built by ``compute_operators`` from vertex positions and simplices (of any dimension), held as
-plain dense tensors (no sparse tensors, which break multi-worker ``DataLoader``s), movable between
-devices with ``.to``. The operators are constants: they carry no gradient to the positions (use
-``SimplexMesh`` and ``laplacian_eigs`` directly for that).
+The operators are constants: they carry no gradient to the positions (use ``SimplexMesh`` and
+``laplacian_eigs`` directly for that).
 """
 
 from __future__ import annotations
 
-import hashlib
-import os
-import pickle
-import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
 
-from ._checks import check_mass_kind
-from .functional.spectral import laplacian_eigs
 from .linalg.pattern import SparsityPattern
-from .simplex_mesh import SimplexMesh
 
-_CACHE_VERSION = "torchcotan-operators-2"
+_OPTIONAL = ("grad_values", "frames", "simplices")
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -36,6 +30,10 @@ class Operators:
         pattern: the ``SparsityPattern`` of L.
         evals: (k,) the smallest eigenvalues of ``L phi = lambda M phi``, ascending.
         evecs: (V, k) their M-orthonormal eigenvectors.
+        grad_values: (d, nnz) the per-vertex gradient operator on ``pattern``
+            (``functional.gradients.vertex_gradient_values``), or None.
+        frames: (V, d, m) the frames its d components refer to, or None.
+        simplices: (S, n + 1) the mesh's simplices (for outputs per simplex), or None.
     """
 
     mass: Tensor
@@ -43,6 +41,9 @@ class Operators:
     pattern: SparsityPattern
     evals: Tensor
     evecs: Tensor
+    grad_values: Tensor | None = None
+    frames: Tensor | None = None
+    simplices: Tensor | None = None
 
     @property
     def num_verts(self) -> int:
@@ -53,31 +54,30 @@ class Operators:
         """The number of eigenpairs."""
         return int(self.evals.shape[0])
 
-    def __repr__(self) -> str:
-        return (
-            f"Operators(num_verts={self.num_verts}, nnz={self.pattern.nnz}, k={self.k}, "
-            f"dtype={self.mass.dtype}, device={self.mass.device})"
-        )
-
     @property
     def L(self) -> Tensor:
         """L as a coalesced sparse COO tensor (V, V)."""
         return self.pattern.sparse(self.L_values)
 
+    def __repr__(self) -> str:
+        extra = "" if self.grad_values is None else f", gradient d={self.grad_values.shape[0]}"
+        return (
+            f"Operators(num_verts={self.num_verts}, nnz={self.pattern.nnz}, k={self.k}{extra}, "
+            f"dtype={self.mass.dtype}, device={self.mass.device})"
+        )
+
     def to(
         self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
     ) -> Operators:
         """A copy on ``device`` and/or with floating tensors of ``dtype``."""
-        moved = {
-            name: getattr(self, name).to(device=device, dtype=dtype)
-            for name in ("mass", "L_values", "evals", "evecs")
-        }
-        pattern = self.pattern.to(device) if device is not None else self.pattern
-        return Operators(pattern=pattern, **moved)
+        return Operators(
+            pattern=self.pattern.to(device) if device is not None else self.pattern,
+            **_moved(self, ("mass", "L_values", "evals", "evecs", *_OPTIONAL), device, dtype),
+        )
 
     def state(self) -> dict[str, Tensor | int]:
         """Plain tensors, for ``torch.save`` (``Operators.from_state`` inverts it)."""
-        return {
+        out: dict[str, Tensor | int] = {
             "mass": self.mass,
             "L_values": self.L_values,
             "evals": self.evals,
@@ -85,80 +85,172 @@ class Operators:
             "edges": self.pattern.edges,
             "num_verts": self.pattern.num_verts,
         }
+        out.update({k: getattr(self, k) for k in _OPTIONAL if getattr(self, k) is not None})
+        return out
 
     @staticmethod
     def from_state(state: dict[str, Tensor | int]) -> Operators:
         tensors = {k: v for k, v in state.items() if isinstance(v, Tensor)}
         pattern = SparsityPattern.from_edges(tensors["edges"], int(state["num_verts"]))
         return Operators(
-            tensors["mass"], tensors["L_values"], pattern, tensors["evals"], tensors["evecs"]
+            tensors["mass"],
+            tensors["L_values"],
+            pattern,
+            tensors["evals"],
+            tensors["evecs"],
+            **{k: tensors.get(k) for k in _OPTIONAL},
         )
 
 
-def _cache_key(verts: Tensor, simplices: Tensor, k: int, kind: str) -> str:
-    h = hashlib.sha256()
-    for part in (
-        _CACHE_VERSION,
-        str(k),
-        kind,
-        str(verts.dtype),
-        str(tuple(verts.shape)),
-        str(tuple(simplices.shape)),
-    ):
-        h.update(part.encode())
-        h.update(b"\0")
-    h.update(verts.detach().cpu().contiguous().numpy().tobytes())
-    h.update(simplices.detach().cpu().to(torch.int64).contiguous().numpy().tobytes())
-    return h.hexdigest()
+def _moved(
+    obj: Any, names: Sequence[str], device: torch.device | str | None, dtype: torch.dtype | None
+) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in names:
+        t = getattr(obj, name)
+        if t is None:
+            out[name] = None
+        elif t.is_floating_point():
+            out[name] = t.to(device=device, dtype=dtype)
+        else:
+            out[name] = t.to(device=device)
+    return out
 
 
-def compute_operators(
-    verts: Tensor,
-    simplices: Tensor,
-    k: int = 128,
-    kind: str = "lumped",
-    cache_dir: str | os.PathLike[str] | None = None,
-) -> Operators:
-    """Mass, L and the first k eigenpairs of a mesh, optionally cached on disk.
+@dataclass(frozen=True, eq=False, repr=False)
+class PackedOperators:
+    """The operators of several meshes as one block-diagonal set (``pack_operators``).
 
-    Args:
-        verts: (V, m) positions; simplices: (S, n + 1), any simplex dimension.
-        k: number of eigenpairs (1 <= k <= V).
-        kind: mass matrix of the eigenproblem, "lumped" or "full" (``mass`` is always lumped).
-        cache_dir: if given, results are stored there under a content hash of the inputs and
-            parameters, written atomically (a temporary file renamed into place), so concurrent
-            writers (DataLoader workers) are safe. A cache file that cannot be read raises an
-            error naming it; nothing is silently recomputed.
+    Per-vertex data of all meshes are concatenated, mesh after mesh ((sum V_i, ...) tensors); L
+    and the gradient operator live on one block-diagonal ``pattern``, so every sparse product
+    and solve is one call for the whole batch. The eigenbases are padded to (B, V_max, k_max)
+    (zeros beyond each mesh's V_i and k_i), which makes spectral diffusion two batched matrix
+    products.
 
-    Returns:
-        ``Operators`` on the device and with the dtype of verts.
+    Attributes:
+        mass: (sum V_i,). L_values: (sum nnz_i,). pattern: block diagonal.
+        evals: (B, k_max), zero-padded. evecs: (B, V_max, k_max), zero-padded.
+        vert_to_mesh: (sum V_i,) int64 mesh of every vertex. pad_index: (sum V_i,) int64 row of
+            every vertex in the padded (B * V_max) layout.
+        grad_values: (d, sum nnz_i) or None; frames: (sum V_i, d, m) or None.
+        simplices: (sum S_i, n + 1) with vertex offsets, or None; simplex_to_mesh: (sum S_i,).
+        sizes: V_i of every mesh.
     """
-    check_mass_kind(kind)
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / f"{_cache_key(verts, simplices, k, kind)}.pt"
-        if path.is_file():
-            try:
-                state = torch.load(path, weights_only=True)
-            except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, KeyError):
-                raise ValueError(
-                    f"cannot read the operator cache file {str(path)!r} (delete it to recompute): "
-                    "it is damaged or was written by another version of torchcotan"
-                ) from None
-            return Operators.from_state(state).to(device=verts.device)
-    with torch.no_grad():
-        mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
-        L_values, mass = mesh.operator_values(verts)
-        evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)
-    ops = Operators(mass, L_values, mesh.pattern, evals, evecs)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pt")
-        os.close(fd)
-        try:
-            torch.save(ops.to(device="cpu").state(), tmp)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    return ops
+
+    mass: Tensor
+    L_values: Tensor
+    pattern: SparsityPattern
+    evals: Tensor
+    evecs: Tensor
+    vert_to_mesh: Tensor
+    pad_index: Tensor
+    sizes: tuple[int, ...]
+    grad_values: Tensor | None = None
+    frames: Tensor | None = None
+    simplices: Tensor | None = None
+    simplex_to_mesh: Tensor | None = None
+
+    @property
+    def num_verts(self) -> int:
+        return int(self.mass.shape[0])
+
+    @property
+    def num_meshes(self) -> int:
+        return len(self.sizes)
+
+    def __repr__(self) -> str:
+        return (
+            f"PackedOperators(meshes={self.num_meshes}, num_verts={self.num_verts}, "
+            f"nnz={self.pattern.nnz}, k={self.evals.shape[1]}, dtype={self.mass.dtype}, "
+            f"device={self.mass.device})"
+        )
+
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> PackedOperators:
+        """A copy on ``device`` and/or with floating tensors of ``dtype``."""
+        names = (
+            "mass",
+            "L_values",
+            "evals",
+            "evecs",
+            "vert_to_mesh",
+            "pad_index",
+            *_OPTIONAL,
+            "simplex_to_mesh",
+        )
+        return PackedOperators(
+            pattern=self.pattern.to(device) if device is not None else self.pattern,
+            sizes=self.sizes,
+            **_moved(self, names, device, dtype),
+        )
+
+
+def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
+    """Pack the ``Operators`` of several meshes (any sizes, any k) into one ``PackedOperators``.
+
+    All must share dtype and device. The gradient operators, frames and simplices are packed
+    when every mesh has them and they agree in shape (the same number d of gradient components,
+    ambient dimension, simplex dimension); otherwise the packed set holds none of that kind (a
+    batch that mixes surfaces and volumes can still diffuse, not take gradients).
+    """
+    if isinstance(ops, Operators) or len(ops) == 0:
+        raise ValueError("pack_operators takes a non-empty sequence of Operators")
+    bad = [i for i, o in enumerate(ops) if not isinstance(o, Operators)]
+    if bad:
+        raise TypeError(
+            f"pack_operators takes Operators, got {type(ops[bad[0]]).__name__} at {bad[0]}"
+        )
+    first = ops[0]
+    for i, o in enumerate(ops):
+        if o.mass.dtype != first.mass.dtype or o.mass.device != first.mass.device:
+            raise ValueError(
+                f"ops[{i}] is {o.mass.dtype} on {o.mass.device} but ops[0] is "
+                f"{first.mass.dtype} on {first.mass.device}: pack operators of one dtype and device"
+            )
+    sizes = tuple(o.num_verts for o in ops)
+    dev = first.mass.device
+    offsets = torch.tensor((0, *sizes), device=dev).cumsum(0)
+    edges = torch.cat([o.pattern.edges + offsets[i] for i, o in enumerate(ops)])
+    pattern = SparsityPattern.from_edges(edges, int(offsets[-1]))
+    B, Vmax, kmax = len(ops), max(sizes), max(o.k for o in ops)
+    evals = first.evals.new_zeros((B, kmax))
+    evecs = first.evecs.new_zeros((B, Vmax, kmax))
+    for i, o in enumerate(ops):
+        evals[i, : o.k] = o.evals
+        evecs[i, : o.num_verts, : o.k] = o.evecs
+    vert_to_mesh = torch.repeat_interleave(
+        torch.arange(B, device=dev), torch.tensor(sizes, device=dev)
+    )
+    local = torch.arange(int(offsets[-1]), device=dev) - offsets[vert_to_mesh]
+    optional: dict[str, Tensor | None] = {name: None for name in (*_OPTIONAL, "simplex_to_mesh")}
+    grads = [o.grad_values for o in ops]
+    if all(g is not None for g in grads) and len({g.shape[0] for g in grads if g is not None}) == 1:
+        optional["grad_values"] = torch.cat(grads, 1)  # type: ignore[arg-type]
+    frames = [o.frames for o in ops]
+    if (
+        all(f is not None for f in frames)
+        and len({f.shape[1:] for f in frames if f is not None}) == 1
+    ):
+        optional["frames"] = torch.cat(frames)  # type: ignore[arg-type]
+    simplices = [o.simplices for o in ops]
+    if (
+        all(s is not None for s in simplices)
+        and len({s.shape[1] for s in simplices if s is not None}) == 1
+    ):
+        simp = [s + offsets[i] for i, s in enumerate(simplices)]  # type: ignore[operator]
+        optional["simplices"] = torch.cat(simp)
+        optional["simplex_to_mesh"] = torch.repeat_interleave(
+            torch.arange(B, device=dev), torch.tensor([s.shape[0] for s in simp], device=dev)
+        )
+    return PackedOperators(
+        torch.cat([o.mass for o in ops]),
+        torch.cat([o.L_values for o in ops]),
+        pattern,
+        evals,
+        evecs,
+        vert_to_mesh,
+        vert_to_mesh * Vmax + local,
+        sizes,
+        **optional,
+    )

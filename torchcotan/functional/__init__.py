@@ -17,6 +17,7 @@ from .laplacian import (
     solve_shifted,
     squared_edge_lengths,
 )
+from .precompute import compute_operators
 from .regularizers import laplacian_smoothing_loss
 from .signatures import (
     default_energies,
@@ -30,6 +31,7 @@ from .spectral import Eigenpairs, laplacian_eigs
 __all__ = [
     "Eigenpairs",
     "apply_laplacian",
+    "compute_operators",
     "cotan_laplacian",
     "cotan_laplacian_intrinsic",
     "cotan_weights",

@@ -2,22 +2,27 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch import Tensor
 
 from ..linalg.cholesky import CholeskyFactor, cached_factor, spd_solve
+from ..operators import Operators, PackedOperators
 from .signatures import heat_decay
 
-if TYPE_CHECKING:
-    from ..operators import Operators
-
 _METHODS = ("spectral", "implicit")
+AnyOperators = Operators | PackedOperators
 
 
-def _check(x: Tensor, t: Tensor, ops: Operators) -> None:
-    if x.ndim not in (2, 3) or x.shape[-2] != ops.num_verts:
+def _check(x: Tensor, t: Tensor, ops: AnyOperators) -> None:
+    if not isinstance(ops, (Operators, PackedOperators)):
+        raise TypeError(f"ops must be Operators or PackedOperators, got {type(ops).__name__}")
+    if isinstance(ops, PackedOperators):
+        if x.ndim != 2 or x.shape[0] != ops.num_verts:
+            raise ValueError(
+                f"packed x must have shape ({ops.num_verts}, C) for meshes of {list(ops.sizes)} "
+                f"vertices, got {tuple(x.shape)}"
+            )
+    elif x.ndim not in (2, 3) or x.shape[-2] != ops.num_verts:
         raise ValueError(
             f"x must have shape ({ops.num_verts}, C) or (B, {ops.num_verts}, C), got {tuple(x.shape)}"
         )
@@ -27,20 +32,29 @@ def _check(x: Tensor, t: Tensor, ops: Operators) -> None:
         )
 
 
-def spectral_diffusion(x: Tensor, t: Tensor, ops: Operators) -> Tensor:
+def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     """``Phi exp(-Lambda t_c) Phi^T M x_c`` per channel c: heat flow for time t_c, truncated to
     the k eigenpairs of ``ops`` (decays below eps^2 are dropped, see ``heat_decay``).
 
-    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
+    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
+    ``PackedOperators`` (two batched products over the padded eigenbases); t (C,) -> like x.
     """
     _check(x, t, ops)
+    if isinstance(ops, PackedOperators):
+        B, Vmax, _ = ops.evecs.shape
+        evecs = ops.evecs.to(x.dtype)
+        xm = ops.mass.to(x.dtype)[:, None] * x
+        padded = xm.new_zeros((B * Vmax, x.shape[1])).index_copy(0, ops.pad_index, xm)
+        coefs = evecs.transpose(1, 2) @ padded.view(B, Vmax, -1)  # (B, k, C)
+        out = evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)  # (B, Vmax, C)
+        return out.reshape(B * Vmax, -1).index_select(0, ops.pad_index)
     evecs = ops.evecs.to(x.dtype)
     coefs = evecs.T @ (ops.mass.to(x.dtype)[:, None] * x)  # (..., k, C)
     return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
 
 
 def implicit_diffusion(
-    x: Tensor, t: Tensor, ops: Operators, keep_factors: bool | None = None
+    x: Tensor, t: Tensor, ops: AnyOperators, keep_factors: bool | None = None
 ) -> Tensor:
     """``(M + t_c L)^{-1} M x_c`` per channel c: one backward-Euler step of heat flow for time t_c,
     by sparse Cholesky.
@@ -52,7 +66,8 @@ def implicit_diffusion(
     factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
     a factorisation of a 164k-vertex surface takes about 120 MB.
 
-    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``; t (C,) -> like x.
+    Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
+    ``PackedOperators`` (one factorisation of the block-diagonal matrix); t (C,) -> like x.
     """
     _check(x, t, ops)
     mass = ops.mass.to(x.dtype)
@@ -86,7 +101,7 @@ def implicit_diffusion(
     return out if x.ndim == 2 else out.permute(1, 0, 2)
 
 
-def diffuse(x: Tensor, t: Tensor, ops: Operators, method: str = "spectral") -> Tensor:
+def diffuse(x: Tensor, t: Tensor, ops: AnyOperators, method: str = "spectral") -> Tensor:
     """Diffuse each channel of x for its own time t_c; ``method`` is "spectral" or "implicit"."""
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")

@@ -16,14 +16,15 @@ def positive_eigenvalues(evals: Tensor) -> Tensor:
 
 
 def heat_decay(evals: Tensor, t: Tensor) -> Tensor:
-    """``exp(-lambda_k t_j)``, (k, T), with decays below ``eps^2`` of the dtype set to zero.
+    """``exp(-lambda_k t_j)``, (..., k, T) for evals (..., k) and t (T,), with decays below
+    ``eps^2`` of the dtype set to zero.
 
     Those terms cannot change any sum of the result's precision, and in float32 the exponential
     of values between about 87 and 103 is a denormal number, which makes the products that follow
     tens of times slower on x86 CPUs; the clamp keeps them out (without touching global settings
     such as ``torch.set_flush_denormal``).
     """
-    decay = torch.exp(-evals[:, None] * t[None, :])
+    decay = torch.exp(-evals[..., :, None] * t)
     return torch.where(decay >= torch.finfo(decay.dtype).eps ** 2, decay, 0.0)
 
 

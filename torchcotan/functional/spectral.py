@@ -103,7 +103,8 @@ def laplacian_eigs(
         kind: mass matrix, "lumped" (default) or "full".
 
     Returns:
-        ``Eigenpairs(evals (k,) ascending, evecs (V, k))`` with ``evecs.T @ M @ evecs = I``.
+        ``Eigenpairs(evals (k,) ascending, evecs (V, k))`` with ``evecs.T @ M @ evecs = I``, in
+        the dtype of verts (computed in float64).
     """
     check_mass_kind(kind)
     mesh = as_mesh(verts, simplices)
@@ -113,9 +114,12 @@ def laplacian_eigs(
         raise ValueError(f"k must be at most the number of vertices ({mesh.num_verts}), got {k}")
     if verts.ndim != 2:
         raise ValueError(f"laplacian_eigs takes verts of shape (V, m), got {tuple(verts.shape)}")
-    L, mass = mesh.operator_values(verts, kind)
+    # the solve runs in float64 whatever the input: rounded to float32, L's rows no longer sum
+    # to zero and its null space (the components' indicators) is no longer exact
+    work = verts if verts.dtype == torch.float64 else verts.to(torch.float64)
+    L, mass = mesh.operator_values(work, kind)
     M = mass if kind == "full" else mesh.pattern.diagonal_values(mass)
     diag = mesh.pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
     evals, evecs = _Eigs.apply(L, M, mesh.pattern, k, degenerate_gap * max(scale, 1e-300))
-    return Eigenpairs(evals, evecs)
+    return Eigenpairs(evals.to(verts.dtype), evecs.to(verts.dtype))

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor, nn
 
 from ..functional.diffusion import _METHODS, diffuse
-
-if TYPE_CHECKING:
-    from ..operators import Operators
+from ..operators import Operators, PackedOperators, pack_operators
 
 
 class LearnedDiffusion(nn.Module):
@@ -26,29 +22,42 @@ class LearnedDiffusion(nn.Module):
         method: "spectral" (truncated eigenbasis, the default) or "implicit" (sparse Cholesky
             backward Euler, exact in space; one factorisation per channel and time).
         init_time: initial t_c, in the squared length units of the mesh (DiffusionNet normalises
-            meshes to unit area, where 1e-3 is a few edge lengths of diffusion at most).
+            meshes to unit area, where 1e-3 is a few edge lengths of diffusion at most): one
+            positive float, or C of them (a sequence or a (C,) tensor).
 
     Input: x (V, C) with ``ops`` an ``Operators``; (B, V, C) for B meshes sharing ``ops``; or a
-    packed (sum V_i, C) with ``ops`` a sequence of ``Operators``, one per mesh, in order.
+    packed (sum V_i, C) with ``ops`` a ``PackedOperators`` (``torchcotan.pack_operators``, e.g.
+    in a DataLoader's collate_fn) or a sequence of ``Operators``, one per mesh, in order (packed
+    on every call). Packed batches run without a Python loop over meshes.
     """
 
-    def __init__(self, channels: int, method: str = "spectral", init_time: float = 1e-3) -> None:
+    def __init__(
+        self,
+        channels: int,
+        method: str = "spectral",
+        init_time: float | Sequence[float] | Tensor = 1e-3,
+    ) -> None:
         super().__init__()
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-        if channels < 1 or init_time <= 0:
+        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+            raise ValueError(f"channels must be an int >= 1, got {channels!r}")
+        given = torch.as_tensor(init_time, dtype=torch.float64).detach()
+        times = given.expand(channels) if given.ndim == 0 else given
+        if times.shape != (channels,) or not bool((times > 0).all() & times.isfinite().all()):
+            got = float(given) if given.ndim == 0 else f"shape {tuple(given.shape)}"
             raise ValueError(
-                f"channels must be >= 1 and init_time > 0, got {channels}, {init_time}"
+                f"init_time must be a positive float or {channels} positive times, got {got}"
             )
         self.channels, self.method = channels, method
-        self.log_time = nn.Parameter(torch.full((channels,), math.log(init_time)))
+        self.log_time = nn.Parameter(times.log().to(torch.get_default_dtype()).clone())
 
     @property
     def time(self) -> Tensor:
         """(C,) the diffusion times, exp(log_time)."""
         return self.log_time.exp()
 
-    def forward(self, x: Tensor, ops: Operators | Sequence[Operators]) -> Tensor:
+    def forward(self, x: Tensor, ops: Operators | PackedOperators | Sequence[Operators]) -> Tensor:
         if x.shape[-1] != self.channels:
             raise ValueError(
                 f"x must have {self.channels} channels (last dim), got {tuple(x.shape)}"
@@ -60,10 +69,7 @@ class LearnedDiffusion(nn.Module):
                 raise ValueError(
                     f"packed x must have shape ({sum(sizes)}, C) for meshes of {sizes} vertices, got {tuple(x.shape)}"
                 )
-            parts = torch.split(x, sizes, dim=0)
-            return torch.cat(
-                [diffuse(p, t, o, self.method) for p, o in zip(parts, ops, strict=True)]
-            )
+            ops = pack_operators(ops)
         return diffuse(x, t, ops, self.method)
 
     def extra_repr(self) -> str:
