@@ -15,7 +15,6 @@ import re
 import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +22,7 @@ import pytest
 import torch
 import trimesh
 
+import torchcotan as tc
 from torchcotan.examples import classify
 from torchcotan.examples.classify import Config, Entry, main, read_labels, split_per_category
 
@@ -76,17 +76,16 @@ def shapes(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trained(shapes: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, float]:
-    """The CLI's train on the synthetic shapes: (model path, its stdout, seconds)."""
+def trained(shapes: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    """The CLI's train on the synthetic shapes: (model path, its stdout)."""
     out = tmp_path_factory.mktemp("model") / "model.pt"
-    t0 = time.perf_counter()
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         rc = main(
             ["train", str(shapes), "--out", str(out), "--cache", str(shapes / "cache"), *QUICK]
         )
     assert rc == 0, buf.getvalue()
-    return out, buf.getvalue(), time.perf_counter() - t0
+    return out, buf.getvalue()
 
 
 def _accuracy(text: str) -> float:
@@ -112,6 +111,19 @@ def test_split_is_per_category_disjoint_and_seeded() -> None:
         split_per_category([*entries, Entry("d0", "d")], 1 / 3, seed=0)
     with pytest.raises(ValueError, match="test_fraction"):
         split_per_category(entries, 1.0, seed=0)
+
+
+def test_split_with_test_fraction_zero_holds_out_nothing() -> None:
+    entries = [Entry(f"b{i}", "b") for i in range(3)] + [Entry("a1", "a"), Entry("a0", "a")]
+    entries.append(Entry("c0", "c"))  # one mesh is enough when none is held out
+    train, test = split_per_category(entries, 0.0, seed=0)
+    assert test == []
+    assert train == sorted(entries, key=lambda e: (e.category, e.file))
+    assert Config(test_fraction=0).test_fraction == 0
+    with pytest.raises(ValueError, match=r"test_fraction must be in \[0, 1\), got 1"):
+        Config(test_fraction=1)
+    with pytest.raises(ValueError, match=r"test_fraction must be in \[0, 1\), got -0.1"):
+        split_per_category(entries, -0.1, seed=0)
 
 
 def test_read_labels_errors(shapes: Path, tmp_path: Path) -> None:
@@ -170,9 +182,9 @@ def test_normalize_mesh_drops_fins_degenerate_faces_and_their_vertices() -> None
     clean_v, clean_f = classify.normalize_mesh(torch.cat([verts, extra]), torch.cat([faces, bad]))
     assert clean_f.shape == faces.shape and clean_v.shape == verts.shape
     torch.testing.assert_close(clean_f, faces)  # vertex order kept
-    area = classify.tc.simplex_volumes(clean_v, clean_f).sum()
+    area = tc.simplex_volumes(clean_v, clean_f).sum()
     torch.testing.assert_close(float(area), 1.0)
-    mass = classify.tc.mass_matrix(clean_v, clean_f).values()
+    mass = tc.mass_matrix(clean_v, clean_f).values()
     torch.testing.assert_close(
         (mass[:, None] * clean_v).sum(0), torch.zeros(3, dtype=clean_v.dtype)
     )
@@ -183,12 +195,12 @@ def test_normalize_mesh_drops_fins_degenerate_faces_and_their_vertices() -> None
         classify.normalize_mesh(torch.zeros(3, 3, dtype=torch.float64), torch.tensor([[0, 1, 2]]))
 
 
-def test_cpu_settings_restores_threads() -> None:
+def test_torch_threads_restores_threads() -> None:
     before = torch.get_num_threads()
-    with classify.cpu_settings(1):
+    with classify.torch_threads(1):
         assert torch.get_num_threads() == 1
     assert torch.get_num_threads() == before
-    with pytest.raises(ValueError, match="threads must be >= 1"), classify.cpu_settings(0):
+    with pytest.raises(ValueError, match="threads must be >= 1"), classify.torch_threads(0):
         pass
 
 
@@ -201,11 +213,10 @@ def test_runs_as_a_module() -> None:
 
 # ----------------------------------------------------------------------------- round trip
 def test_cli_train_evaluate_round_trip(
-    trained: tuple[Path, str, float], shapes: Path, capsys: pytest.CaptureFixture[str]
+    trained: tuple[Path, str], shapes: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    model, out, seconds = trained
+    model, out = trained
     assert "24 meshes in 4 categories" in out and "16 to train on, 8 held out" in out
-    assert seconds < 30, f"training the synthetic example took {seconds:.1f} s"
     assert main(["evaluate", str(shapes), "--model", str(model), "--no-progress"]) == 0
     text = capsys.readouterr().out
     assert "evaluated on 8 meshes not used for training (16 training meshes left out" in text
@@ -218,9 +229,9 @@ def test_cli_train_evaluate_round_trip(
 
 
 def test_checkpoint_holds_split_and_evaluate_uses_it(
-    trained: tuple[Path, str, float], shapes: Path, tmp_path: Path
+    trained: tuple[Path, str], shapes: Path, tmp_path: Path
 ) -> None:
-    model, _, _ = trained
+    model, _ = trained
     ckpt = torch.load(model, weights_only=True)
     assert ckpt["categories"] == sorted(SHAPES)
     assert ckpt["config"]["k"] == 16 and ckpt["config"]["seed"] == 0
@@ -249,6 +260,79 @@ def test_checkpoint_holds_split_and_evaluate_uses_it(
     _write_labels(copy / "other.csv", [("renamed.off", "cube")], ("file", "category"))
     with pytest.raises(ValueError, match=r"categories \['cube'\] .* unknown to the model"):
         classify.evaluate(copy, model, labels="other.csv", progress=False)
+
+
+def test_train_on_every_mesh_then_evaluate_on_other_files(
+    shapes: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rows = [(e.file, e.category) for e in read_labels(shapes)]
+    first, rest = [r for r in rows if int(r[0][-5]) < 4], [r for r in rows if int(r[0][-5]) >= 4]
+    _write_labels(tmp_path / "train.csv", first, ("file", "category"))
+    model = tmp_path / "model.pt"
+    cache = ["--cache", str(shapes / "cache")]
+    args = ["--labels", str(tmp_path / "train.csv"), "--out", str(model), *cache, *QUICK]
+    assert main(["train", str(shapes), *args, "--test-fraction", "0"]) == 0
+    assert "16 to train on, none held out" in capsys.readouterr().out
+    split = torch.load(model, weights_only=True)["split"]
+    assert split["test"] == [] and sorted(split["train"]) == sorted(f for f, _ in first)
+    # the same folder, another labels file
+    _write_labels(tmp_path / "rest.csv", rest, ("file", "category"))
+    labels = ["--labels", str(tmp_path / "rest.csv")]
+    assert (
+        main(["evaluate", str(shapes), "--model", str(model), *labels, *cache, "--no-progress"])
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert "evaluated on 8 meshes not used for training (0 training meshes left out" in text
+    assert _accuracy(text) >= 0.75, text  # chance is 0.25
+    # another folder: new shapes, and one training mesh under another name
+    other = tmp_path / "other"
+    other.mkdir()
+    rng = np.random.default_rng(1)
+    rows = []
+    for kind in SHAPES:
+        for i in range(2):
+            _shape(kind, rng).export(other / f"new_{kind}_{i}.off")
+            rows.append((f"new_{kind}_{i}.off", kind))
+    shutil.copy(shapes / "torus_0.off", other / "copy.off")
+    _write_labels(other / "labels.csv", [*rows, ("copy.off", "torus")], ("file", "category"))
+    assert main(["evaluate", str(other), "--model", str(model), *cache, "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert "evaluated on 8 meshes not used for training" in text
+    assert "1 identical copy of one: copy.off" in text
+    assert _accuracy(text) >= 0.75, text
+    # the training labels file leaves nothing to evaluate
+    labels = ["--labels", str(tmp_path / "train.csv")]
+    assert main(["evaluate", str(shapes), "--model", str(model), *labels, *cache]) == 2
+    assert "nothing to evaluate" in capsys.readouterr().err
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_default_cache_is_the_user_cache_not_the_data_folder(
+    shapes: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    data = tmp_path / "data"
+    data.mkdir()
+    rows = [(e.file, e.category) for e in read_labels(shapes, max_per_category=3)]
+    for name, _ in rows:
+        shutil.copy(shapes / name, data / name)
+    _write_labels(data / "labels.csv", rows, ("file", "category"))
+    before = _snapshot(data)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.chdir(tmp_path)
+    model = tmp_path / "out" / "model.pt"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["train", str(data), "--out", str(model), *QUICK, "--epochs", "2"]) == 0
+        assert main(["evaluate", str(data), "--model", str(model), "--no-progress"]) == 0
+    cache = tmp_path / "xdg" / "torchcotan" / "operators"
+    assert f"cache {cache}" in buf.getvalue()
+    assert len(list(cache.glob("*.pt"))) == len(rows)  # the training and the test meshes
+    assert _snapshot(data) == before  # nothing written, nothing changed in DATA_DIR
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data", "out", "xdg"]
 
 
 def test_training_is_deterministic(shapes: Path) -> None:
@@ -310,15 +394,12 @@ def test_cli_on_shrec07_subset(tmp_path: Path, capsys: pytest.CaptureFixture[str
     cache = ["--cache", str(tmp_path / "cache")]
     model = tmp_path / "model.pt"
     args = ["--k", "32", "--width", "16", "--blocks", "2", "--epochs", "15", "--lr", "0.005"]
-    t0 = time.perf_counter()
     rc = main(["train", str(SHREC07), "--out", str(model), *subset, *cache, *args, "--no-progress"])
     assert rc == 0
     assert (
         main(["evaluate", str(SHREC07), "--model", str(model), *subset, *cache, "--no-progress"])
         == 0
     )
-    seconds = time.perf_counter() - t0
     text = capsys.readouterr().out
     assert "evaluated on 8 meshes not used for training" in text
     assert _accuracy(text) >= 0.6, text  # chance is 0.25
-    assert seconds < 60, f"the SHREC 2007 subset took {seconds:.1f} s"

@@ -1,5 +1,5 @@
-"""Worked examples built on the public API; each is a module that also runs as a script.
+"""Worked examples built on the public API only; each is a small package that also runs as a script.
 
-- ``classify``: mesh classification with ``LearnedDiffusion`` blocks on heat kernel signatures
-  (``python -m torchcotan.examples.classify train|evaluate ...``).
+- ``classify``: mesh classification with ``torchcotan.nn.DiffusionNetBlock`` on heat kernel
+  signatures (``python -m torchcotan.examples.classify train|evaluate ...``).
 """

@@ -1,0 +1,5 @@
+"""``python -m torchcotan.examples.classify train|evaluate ...``"""
+
+from .cli import main
+
+raise SystemExit(main())
