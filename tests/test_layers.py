@@ -209,3 +209,39 @@ def test_public_calls_leave_torch_threads_alone(threads: int) -> None:
 
     expected = min(threads, numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
     assert f"numba {expected}" in proc.stdout
+
+
+def test_readme_layout_matches_the_tree() -> None:
+    root = PACKAGE.parent
+    block = (root / "README.md").read_text().split("## Layout", 1)[1].split("```", 2)[1]
+    listed: set[str] = set()
+    parents: list[tuple[int, str]] = []
+    for line in block.splitlines():
+        if not line.strip():
+            continue
+        indent = len(line) - len(line.lstrip())
+        names = line.strip().split("  ")[0]
+        parents = [(i, p) for i, p in parents if i < indent]
+        base = parents[-1][1] if parents else ""
+        for name in names.split(", "):
+            path = base + name
+            assert (root / path).exists(), f"README's layout lists {path}, not in the tree"
+            parts = path.rstrip("/").split("/")
+            listed.update("/".join(parts[: i + 1]) for i in range(len(parts)))
+        if names.endswith("/"):
+            parents.append((indent, base + names))
+    # every module and package of torchcotan is listed; a listed folder without listed
+    # entries of its own (examples/classify/, data/) stands for its files
+    expanded = {p.rsplit("/", 1)[0] for p in listed if "/" in p}
+    missing = []
+    for p in sorted(PACKAGE.rglob("*")):
+        rel = str(p.relative_to(root))
+        if "__pycache__" in p.parts or p.name in ("__init__.py", "py.typed"):
+            continue
+        if not (p.is_dir() or p.suffix == ".py") or rel in listed:
+            continue
+        parent = str(p.parent.relative_to(root))
+        if parent in listed and parent not in expanded:
+            continue
+        missing.append(rel)
+    assert not missing, f"not in README's layout: {missing}"

@@ -5,6 +5,7 @@ Every function that takes ``(verts, simplices)`` also takes a ``SimplexMesh`` in
 """
 
 from .diffusion import diffuse, implicit_diffusion, spectral_diffusion
+from .gradients import simplex_gradients
 from .laplacian import (
     apply_laplacian,
     cotan_laplacian,
@@ -46,6 +47,7 @@ __all__ = [
     "laplacian_smoothing",
     "laplacian_smoothing_loss",
     "mass_matrix",
+    "simplex_gradients",
     "simplex_volumes",
     "solve_shifted",
     "spectral_diffusion",
