@@ -378,29 +378,10 @@ def render(
     out: str | os.PathLike[str],
     verts: Tensor,
     simplices: Tensor,
-    field: str = "hks:4",
-    k: int = 64,
-    spectrum: bool = True,
-    cut: str | None = None,
-    cmap: str | None = None,
-    elev: float = 20.0,
-    azim: float = -60.0,
-    up: str = "y",
-    title: str | None = None,
+    *,
     dpi: int = 150,
+    **options: Any,
 ) -> None:
-    """Write ``render_figure(...)`` to ``out`` (its folder must exist; the CLI creates it)."""
-    fig = render_figure(
-        verts,
-        simplices,
-        field=field,
-        k=k,
-        spectrum=spectrum,
-        cut=cut,
-        cmap=cmap,
-        elev=elev,
-        azim=azim,
-        up=up,
-        title=title,
-    )
-    fig.savefig(out, dpi=dpi)
+    """Write ``render_figure(verts, simplices, **options)`` to ``out`` at ``dpi`` (its folder must
+    exist; the CLI creates it)."""
+    render_figure(verts, simplices, **options).savefig(out, dpi=dpi)
