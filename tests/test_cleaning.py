@@ -13,7 +13,9 @@ from conftest import kuhn_mesh, random_simplices
 
 import torchcotan as tc
 from torchcotan.cleaning import (
+    clean_mesh,
     normalize_volume,
+    remove_duplicate_simplices,
     remove_small_pieces,
     remove_small_simplices,
     remove_unreferenced_vertices,
@@ -232,3 +234,27 @@ def test_errors() -> None:
     flat = torch.zeros(4, 2, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"the mesh has no volume to normalise \(total 0.0\)"):
         normalize_volume(flat, tris)
+
+
+def test_remove_duplicate_simplices_keeps_the_first_copy() -> None:
+    simplices = torch.tensor([[0, 1, 2], [2, 3, 0], [1, 2, 0], [0, 2, 3], [3, 4, 5], [2, 1, 0]])
+    kept, keep = remove_duplicate_simplices(simplices)
+    assert keep.tolist() == [True, True, False, False, True, False]
+    assert torch.equal(kept, simplices[[0, 1, 4]])
+
+
+def test_clean_mesh_maps_back_to_the_input() -> None:
+    verts, faces = kuhn_mesh(2, k=4, jitter=0.1)
+    verts = torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1)
+    V = verts.shape[0]
+    loose = torch.tensor([[V, V + 1, V + 2]])  # a tiny loose triangle far away
+    extra = torch.tensor([[5.0, 5, 5], [5.001, 5, 5], [5, 5.001, 5]], dtype=verts.dtype)
+    all_verts = torch.cat([verts, extra, torch.ones(1, 3, dtype=verts.dtype)])  # + unreferenced
+    simplices = torch.cat([faces, faces[:2], loose])  # two repeated faces
+    out = clean_mesh(all_verts, simplices)
+    assert out.kept_simplices.tolist() == [True] * faces.shape[0] + [False] * 3
+    assert torch.equal(out.kept_verts, torch.arange(V))
+    assert torch.equal(all_verts[out.kept_verts], out.verts)
+    assert torch.equal(out.kept_verts[out.simplices], simplices[out.kept_simplices])
+    kept = clean_mesh(all_verts, simplices, duplicates=False)
+    assert int(kept.kept_simplices.sum()) == faces.shape[0] + 2

@@ -7,7 +7,9 @@ Each function does one step and returns what a caller needs to map data through 
 - ``remove_small_pieces``: pieces, simplices linked across manifold facets, below a fraction of
   the total volume (a fin of a few triangles hanging on a non-manifold edge, a loose tet).
 - ``remove_unreferenced_vertices``: vertices that no simplex uses, with the index map.
+- ``remove_duplicate_simplices``: the second and later copies of a simplex (any vertex order).
 - ``normalize_volume``: centre on the mass-weighted centroid, scale to unit total volume.
+- ``clean_mesh``: the removals in order, with the maps from the result back to the input.
 
 Volumes are n-volumes (``simplex_volumes``: length, area, volume, ...); the functions take verts
 (V, m) and simplices (S, n + 1) with 1 <= n <= m and never modify their inputs.
@@ -16,6 +18,7 @@ Volumes are n-volumes (``simplex_volumes``: length, area, volume, ...); the func
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -149,3 +152,71 @@ def normalize_volume(verts: Tensor, simplices: Tensor) -> tuple[Tensor, Tensor, 
     centre = (mass[:, None] * verts).sum(0) / mass.sum()
     scale = total.pow(1.0 / n)
     return (verts - centre) / scale, centre, scale
+
+
+def remove_duplicate_simplices(simplices: Tensor) -> tuple[Tensor, Tensor]:
+    """Keep the first copy of every simplex; later ones with the same vertices (in any order)
+    are dropped (a face listed twice counts its area twice and makes its edges non-manifold).
+
+    Returns:
+        (kept simplices (S', n + 1) int64 in their original order, keep (S,) bool mask).
+    """
+    simplices = check_simplices(simplices)
+    if simplices.shape[0] == 0:
+        return simplices, torch.zeros(0, dtype=torch.bool, device=simplices.device)
+    _, inverse = torch.unique(simplices.sort(dim=1).values, dim=0, return_inverse=True)
+    S = simplices.shape[0]
+    first = torch.full((int(inverse.max()) + 1,), S, dtype=torch.int64, device=simplices.device)
+    first = first.scatter_reduce(0, inverse, torch.arange(S, device=simplices.device), "amin")
+    keep = first[inverse] == torch.arange(S, device=simplices.device)
+    return simplices[keep], keep
+
+
+class CleanMesh(NamedTuple):
+    """What ``clean_mesh`` kept, and how it maps to the input.
+
+    Attributes:
+        verts: (V', m) the kept vertices; simplices: (S', n + 1) renumbered.
+        kept_simplices: (S,) bool mask over the input simplices (``simplices ==
+            renumbered input[kept_simplices]``).
+        kept_verts: (V',) int64, the input index of every kept vertex.
+    """
+
+    verts: Tensor
+    simplices: Tensor
+    kept_simplices: Tensor
+    kept_verts: Tensor
+
+
+def clean_mesh(
+    verts: Tensor,
+    simplices: Tensor,
+    small_simplices: float = 1e-8,
+    small_pieces: float = 2e-3,
+    duplicates: bool = True,
+) -> CleanMesh:
+    """Repeated simplices (``duplicates``), then simplices below ``small_simplices`` of the mean
+    volume, then pieces below ``small_pieces`` of the total volume, then unreferenced vertices.
+
+    Raises:
+        ValueError: nothing of positive volume is left.
+    """
+    simplices = _check_mesh(verts, simplices)
+    keep = torch.ones(simplices.shape[0], dtype=torch.bool, device=simplices.device)
+    kept = simplices
+    steps = []
+    if duplicates:
+        steps.append(lambda s: remove_duplicate_simplices(s))
+    steps.append(lambda s: remove_small_simplices(verts, s, small_simplices))
+    steps.append(lambda s: remove_small_pieces(verts, s, small_pieces))
+    for step in steps:
+        kept, mask = step(kept)
+        keep[keep.clone()] = mask
+        if kept.shape[0] == 0:
+            n = simplices.shape[1] - 1
+            what = {1: "segments of positive length", 2: "faces of positive area"}
+            raise ValueError(
+                f"the mesh has no {what.get(n, 'simplices of positive volume')} left after cleaning"
+            )
+    new_verts, new_simplices, kept_verts = remove_unreferenced_vertices(verts, kept)
+    return CleanMesh(new_verts, new_simplices, keep, kept_verts)

@@ -51,10 +51,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_config(p: argparse.ArgumentParser) -> None:
-    """One option per ``Config`` field, ``--no-X`` for the booleans."""
-    defaults = Config()
-    for f in fields(Config):
+def add_config_options(p: argparse.ArgumentParser, config_class: type = Config) -> None:
+    """One option per field of a config dataclass, ``--no-X`` for the booleans."""
+    defaults = config_class()
+    for f in fields(config_class):
         value = getattr(defaults, f.name)
         flag = f"--{f.name.replace('_', '-')}"
         shown = f"{value:.4g}" if isinstance(value, float) else str(value)
@@ -82,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_common(tr)
     tr.add_argument("--out", default="model.pt", help="where to save the model (default: model.pt)")
-    _add_config(tr)
+    add_config_options(tr)
     ev = sub.add_parser(
         "evaluate",
         help="accuracy on the meshes not used for training, per class, misclassified",

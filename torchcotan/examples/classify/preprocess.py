@@ -13,12 +13,7 @@ import torch
 from torch import Tensor
 
 import torchcotan as tc
-from torchcotan.cleaning import (
-    normalize_volume,
-    remove_small_pieces,
-    remove_small_simplices,
-    remove_unreferenced_vertices,
-)
+from torchcotan.cleaning import clean_mesh, normalize_volume
 from torchcotan.features import default_cache_dir
 from torchcotan.io import MeshFileWarning, load_mesh
 
@@ -53,13 +48,9 @@ def normalize_mesh(verts: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
 
     Shape: verts (V, 3), faces (F, 3) -> verts (V', 3), faces (F', 3), F' <= F and V' <= V.
     """
-    faces, _ = remove_small_simplices(verts, faces, SLIVER_AREA)
-    if faces.shape[0] == 0:
-        raise ValueError("the mesh has no faces of positive area")
-    faces, _ = remove_small_pieces(verts, faces, PIECE_AREA)
-    verts, faces, _ = remove_unreferenced_vertices(verts, faces)
-    verts, _, _ = normalize_volume(verts, faces)
-    return verts, faces
+    cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA, duplicates=False)
+    verts, _, _ = normalize_volume(cleaned.verts, cleaned.simplices)
+    return verts, cleaned.simplices
 
 
 def hks_times(config: Config, dtype: torch.dtype = torch.float64) -> Tensor:
@@ -67,6 +58,14 @@ def hks_times(config: Config, dtype: torch.dtype = torch.float64) -> Tensor:
     return torch.logspace(
         math.log10(config.hks_t_min), math.log10(config.hks_t_max), config.hks, dtype=dtype
     )
+
+
+def extrinsic_features(verts: Tensor, faces: Tensor, ops: tc.Operators) -> Tensor:
+    """(V, 2): the log distance to the centroid and the log length of the mean curvature normal
+    ``|L x| / m``, invariant to rigid motions (and, on a normalised mesh, to scale)."""
+    r = verts.norm(dim=1, keepdim=True)
+    H = tc.apply_laplacian(verts, faces, verts).norm(dim=1, keepdim=True) / ops.mass[:, None]
+    return torch.cat([r.clamp_min(1e-6).log(), H.clamp_min(1e-6).log()], 1)
 
 
 def mesh_features(
@@ -95,9 +94,7 @@ def mesh_features(
     hks = tc.heat_kernel_signature(ops.evals, ops.evecs, hks_times(config), mass=mass)
     features = torch.log(hks.clamp_min(1e-12))
     if config.extrinsic:
-        r = verts.norm(dim=1, keepdim=True)
-        H = tc.apply_laplacian(verts, faces, verts).norm(dim=1, keepdim=True) / ops.mass[:, None]
-        features = torch.cat([features, r.clamp_min(1e-6).log(), H.clamp_min(1e-6).log()], 1)
+        features = torch.cat([features, extrinsic_features(verts, faces, ops)], 1)
     if not (bool(torch.isfinite(features).all()) and bool(torch.isfinite(ops.evecs).all())):
         raise ValueError("non-finite eigenvectors or features")
     return features.float(), ops.to(dtype=torch.float32)

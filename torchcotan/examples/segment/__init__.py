@@ -1,0 +1,43 @@
+"""Part segmentation of meshes with ``torchcotan.nn.DiffusionNet``, on torchcotan's public API.
+
+Two commands::
+
+    python -m torchcotan.examples.segment train MESH_DIR --labels labels.csv --seg SEG_DIR --out model.pt
+    python -m torchcotan.examples.segment evaluate MESH_DIR --labels labels.csv --seg SEG_DIR --model model.pt
+
+The data: a labels CSV (``file,category``), and in SEG_DIR one ``<stem>.seg`` per mesh (a 0-based
+part id per face, in face order) and ``parts.csv`` (``category,part,name``), the layout of the
+Labeled PSB labels for SHREC 2007 in ``../shared/data/psb_seg``.
+
+1. ``preprocess``: each mesh is cleaned (repeated faces, needles and tiny fins dropped; dropped
+   faces take the prediction of the nearest kept face), centred and scaled to unit area; its
+   ``Operators`` (with the gradient operator) come from ``torchcotan.compute_operators`` through
+   the user cache; the features per vertex are log HKS at fixed times, log WKS and two rigid-motion
+   invariant extrinsic features: nothing depends on the mesh's orientation or position.
+2. ``model``: ``PartSegmenter``, one DiffusionNet trunk (``outputs_at="faces"``, spatial gradient
+   features) whose outputs hold the parts of every category; a mesh uses its category's slice.
+3. ``training``: Adam with cosine decay on packed batches; the loss is the area-weighted cross
+   entropy of every mesh's faces, the score the benchmark's (area-weighted accuracy).
+4. ``evaluation``: area-weighted per-face accuracy of the meshes not used for training
+   (recognised by content), per category and their mean.
+"""
+
+from .config import SegConfig
+from .data import read_face_labels, read_parts
+from .evaluation import SegEvalResult, area_accuracy, evaluate
+from .model import PartSegmenter
+from .training import fit, load_model, predict_faces, train
+
+__all__ = [
+    "PartSegmenter",
+    "SegConfig",
+    "SegEvalResult",
+    "area_accuracy",
+    "evaluate",
+    "fit",
+    "load_model",
+    "predict_faces",
+    "read_face_labels",
+    "read_parts",
+    "train",
+]

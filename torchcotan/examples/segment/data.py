@@ -1,0 +1,77 @@
+"""Part labels: the per-face ``.seg`` files and the part names of every category."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+
+def read_parts(seg_dir: str | Path, parts: str | Path = "parts.csv") -> dict[str, list[str]]:
+    """``{category: [part names in id order]}`` from ``SEG_DIR/parts.csv`` (``category,part,name``).
+
+    Raises:
+        FileNotFoundError: no parts file; ValueError: a malformed one (missing columns, part ids
+            that are not 0..P-1 for a category).
+    """
+    path = Path(parts) if Path(parts).is_absolute() else Path(seg_dir) / parts
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"parts file not found: {str(path)!r} (expected a CSV with columns category,part,name)"
+        )
+    names: dict[str, dict[int, str]] = {}
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = {"category", "part", "name"} - set(reader.fieldnames or [])
+        if missing:
+            raise ValueError(f"{str(path)!r} lacks the columns {sorted(missing)}")
+        for line, row in enumerate(reader, start=2):
+            try:
+                part = int(row["part"])
+            except ValueError:
+                raise ValueError(
+                    f"{str(path)!r} line {line}: part must be an integer, got {row['part']!r}"
+                ) from None
+            names.setdefault(row["category"].strip(), {})[part] = row["name"].strip()
+    out = {}
+    for category, table in names.items():
+        if sorted(table) != list(range(len(table))):
+            raise ValueError(
+                f"{str(path)!r}: the parts of {category!r} must be numbered 0..{len(table) - 1}, got {sorted(table)}"
+            )
+        out[category] = [table[i] for i in range(len(table))]
+    if not out:
+        raise ValueError(f"{str(path)!r} lists no parts")
+    return out
+
+
+def seg_path(seg_dir: str | Path, mesh_file: str) -> Path:
+    """The label file of a mesh: ``SEG_DIR/<stem>.seg``."""
+    return Path(seg_dir) / f"{Path(mesh_file).stem}.seg"
+
+
+def read_face_labels(path: str | Path, num_faces: int, num_parts: int) -> Tensor:
+    """(num_faces,) int64 part ids from a ``.seg`` file (one 0-based id per line, face order).
+
+    Raises:
+        FileNotFoundError, or ValueError naming the file when it has another number of lines, a
+        non-integer, or an id outside 0..num_parts-1.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"label file not found: {str(p)!r}")
+    try:
+        values = [int(tok) for tok in p.read_text().split()]
+    except ValueError:
+        raise ValueError(f"{str(p)!r} must hold one integer part id per line") from None
+    if len(values) != num_faces:
+        raise ValueError(f"{str(p)!r} holds {len(values)} labels for a mesh of {num_faces} faces")
+    labels = torch.tensor(values, dtype=torch.int64)
+    if labels.numel() and (int(labels.min()) < 0 or int(labels.max()) >= num_parts):
+        raise ValueError(
+            f"{str(p)!r} holds part ids in [{int(labels.min())}, {int(labels.max())}], "
+            f"expected 0..{num_parts - 1}"
+        )
+    return labels

@@ -1,0 +1,143 @@
+"""From a mesh file and its labels to a ``SegSample``: cleaning with the face map, operators
+(cached, with the gradient operator), input features per vertex."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from scipy.spatial import cKDTree
+from torch import Tensor
+
+import torchcotan as tc
+from torchcotan.cleaning import clean_mesh, normalize_volume
+from torchcotan.io import MeshFileWarning, load_mesh
+
+from ..classify.data import Entry
+from ..classify.preprocess import extrinsic_features
+from ..classify.runtime import progress_bar
+from .config import SegConfig
+from .data import read_face_labels, seg_path
+
+SLIVER_AREA = 1e-8  # faces below this fraction of the mean face area are left to their neighbours
+PIECE_AREA = 2e-3  # so are pieces below this fraction of the total area
+
+
+@dataclass
+class SegSample:
+    """A prepared mesh. Per vertex of the cleaned mesh: ``features`` (V', F) float32 and the
+    float32 ``ops``; per face of the file: ``labels`` (S,), ``area`` (S,) and ``source`` (S,),
+    the face of ``ops.simplices`` whose prediction it takes (itself if it was kept, else the
+    nearest kept face: needles and fins dropped by the cleaning)."""
+
+    file: str
+    category: str
+    features: Tensor
+    ops: tc.Operators
+    labels: Tensor
+    area: Tensor
+    source: Tensor
+    kept: Tensor
+
+
+def vertex_features(verts: Tensor, faces: Tensor, ops: tc.Operators, config: SegConfig) -> Tensor:
+    """(V, F) float32: log HKS at fixed times on the unit-area mesh, log WKS (scale invariant),
+    and the two rigid-motion invariant extrinsic features (``config``)."""
+    times = torch.logspace(
+        math.log10(config.hks_t_min), math.log10(config.hks_t_max), config.hks, dtype=verts.dtype
+    )
+    parts = [tc.heat_kernel_signature(ops.evals, ops.evecs, times).clamp_min(1e-12).log()]
+    if config.wks:
+        wks = tc.wave_kernel_signature(ops.evals, ops.evecs, config.wks, mass=ops.mass)
+        parts.append(wks.clamp_min(1e-12).log())
+    if config.extrinsic:
+        parts.append(extrinsic_features(verts, faces, ops))
+    features = torch.cat(parts, 1)
+    if not bool(torch.isfinite(features).all()):
+        raise ValueError("non-finite features")
+    return features.float()
+
+
+def prepare_mesh(
+    path: Path,
+    labels_path: Path,
+    category: str,
+    num_parts: int,
+    config: SegConfig,
+    cache_dir: Path | None,
+) -> SegSample:
+    """One mesh: read it and its labels, clean, normalise to unit area, operators, features."""
+    verts, faces = load_mesh(path)
+    if faces.shape[1] != 3:
+        raise ValueError(f"expected a triangle mesh, got simplices with {faces.shape[1]} vertices")
+    labels = read_face_labels(labels_path, faces.shape[0], num_parts)
+    area = tc.simplex_volumes(verts, faces)
+    cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA)
+    v, _, _ = normalize_volume(cleaned.verts, cleaned.simplices)
+    if v.shape[0] < config.k:
+        raise ValueError(f"the mesh has {v.shape[0]} vertices, fewer than k = {config.k}")
+    ops = tc.compute_operators(v, cleaned.simplices, k=config.k, cache_dir=cache_dir)
+    features = vertex_features(v, cleaned.simplices, ops, config)
+    kept_index = cleaned.kept_simplices.nonzero()[:, 0]
+    centroids = verts[faces].mean(1).numpy()
+    _, nearest = cKDTree(centroids[kept_index.numpy()]).query(centroids)
+    source = torch.from_numpy(nearest).to(torch.int64)
+    source[kept_index] = torch.arange(kept_index.numel())
+    return SegSample(
+        path.name,
+        category,
+        features,
+        ops.to(dtype=torch.float32),
+        labels,
+        area,
+        source,
+        cleaned.kept_simplices,
+    )
+
+
+def prepare(
+    entries: Sequence[Entry],
+    data_dir: str | Path,
+    seg_dir: str | Path,
+    parts: dict[str, list[str]],
+    config: SegConfig,
+    cache_dir: Path | None = None,
+    progress: bool = True,
+) -> tuple[list[SegSample], dict[str, str]]:
+    """Every mesh of ``entries``; a mesh or label file that cannot be used is collected with the
+    reason (``{file: reason}``) and skipped, never silently; repeated faces are kept (they are
+    removed by the cleaning) with one summary warning."""
+    samples: list[SegSample] = []
+    failures: dict[str, str] = {}
+    suspect = 0
+    for e in progress_bar(entries, len(entries), "operators", progress):
+        if e.category not in parts:
+            failures[e.file] = f"ValueError: category {e.category!r} has no parts in the parts file"
+            continue
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", MeshFileWarning)
+            try:
+                sample = prepare_mesh(
+                    Path(data_dir) / e.file,
+                    seg_path(seg_dir, e.file),
+                    e.category,
+                    len(parts[e.category]),
+                    config,
+                    cache_dir,
+                )
+            except Exception as err:  # a bad mesh or label file is reported by name and skipped
+                failures[e.file] = f"{type(err).__name__}: {err}"
+                continue
+        suspect += any(issubclass(w.category, MeshFileWarning) for w in caught)
+        samples.append(sample)
+    if suspect:
+        warnings.warn(
+            f"{suspect} of {len(entries)} meshes list a face twice (the copies are dropped)",
+            MeshFileWarning,
+            stacklevel=2,
+        )
+    return samples, failures

@@ -1,0 +1,207 @@
+"""Fitting a ``PartSegmenter``, predicting with it, and the model file (``train``, ``load_model``)."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ..classify.data import file_digest, read_labels, split_per_category
+from ..classify.preprocess import usable_cache_dir
+from ..classify.runtime import progress_bar, torch_threads
+from .config import SegConfig
+from .data import read_parts
+from .model import PartSegmenter
+from .preprocess import SegSample, prepare
+
+FORMAT = "torchcotan-segment-1"
+
+
+def _loss(logits: Sequence[Tensor], batch: Sequence[SegSample], smoothing: float) -> Tensor:
+    """Mean over the meshes of the area-weighted cross entropy of their kept faces."""
+    total = logits[0].new_zeros(())
+    for lo, s in zip(logits, batch, strict=True):
+        w = s.area[s.kept].to(lo.dtype)
+        ce = F.cross_entropy(lo, s.labels[s.kept], reduction="none", label_smoothing=smoothing)
+        total = total + (ce * w).sum() / w.sum()
+    return total / len(batch)
+
+
+def _inputs(batch: Sequence[SegSample], mean: Tensor, std: Tensor) -> Tensor:
+    return (torch.cat([s.features for s in batch]) - mean) / std
+
+
+def fit(
+    samples: Sequence[SegSample],
+    parts: dict[str, list[str]],
+    config: SegConfig,
+    progress: bool = True,
+) -> tuple[PartSegmenter, Tensor, Tensor, list[float]]:
+    """Train on prepared samples: Adam, cosine decay, packed batches of ``config.batch_size``.
+
+    Returns:
+        (model in eval mode, feature mean (F,), feature std (F,), per-epoch mean loss).
+    """
+    if not samples:
+        raise ValueError("no training meshes could be prepared")
+    torch.manual_seed(config.seed)
+    gen = torch.Generator().manual_seed(config.seed)
+    features = torch.cat([s.features for s in samples])
+    mean, std = features.mean(0), features.std(0).clamp_min(1e-6)
+    model = PartSegmenter(
+        features.shape[1],
+        {c: len(p) for c, p in parts.items()},
+        config.width,
+        config.blocks,
+        config.dropout,
+        config.gradient_features,
+    )
+    opt = torch.optim.Adam(model.parameters(), lr=config.lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=config.epochs)
+    history: list[float] = []
+    for _ in progress_bar(range(config.epochs), config.epochs, "training", progress):
+        model.train()
+        order = torch.randperm(len(samples), generator=gen).tolist()
+        total = 0.0
+        for j in range(0, len(order), config.batch_size):
+            batch = [samples[i] for i in order[j : j + config.batch_size]]
+            logits = model(
+                _inputs(batch, mean, std), [s.ops for s in batch], [s.category for s in batch]
+            )
+            loss = _loss(logits, batch, config.label_smoothing)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(batch)
+        sched.step()
+        history.append(total / len(samples))
+    model.eval()
+    return model, mean, std, history
+
+
+@torch.no_grad()
+def predict_faces(model: PartSegmenter, sample: SegSample, mean: Tensor, std: Tensor) -> Tensor:
+    """(S,) predicted part of every face of the file (dropped faces take their source's)."""
+    model.eval()
+    (logits,) = model(_inputs([sample], mean, std), [sample.ops], [sample.category])
+    return logits.argmax(1)[sample.source]
+
+
+@dataclass
+class SegTrainResult:
+    """What ``train`` did: the checkpoint it saved (see ``load_model``) and timings."""
+
+    checkpoint: dict[str, Any]
+    failures: dict[str, str]
+    operators_s: float
+    training_s: float
+    out: Path | None
+
+
+def _quiet(*args: object) -> None:
+    pass
+
+
+def train(
+    data_dir: str | Path,
+    labels: str | Path = "labels.csv",
+    seg_dir: str | Path = "psb_seg",
+    out: str | Path | None = "model.pt",
+    config: SegConfig | None = None,
+    cache: str | Path | None = None,
+    use_cache: bool = True,
+    categories: Sequence[str] | None = None,
+    max_per_category: int | None = None,
+    progress: bool = True,
+    verbose: bool = True,
+    threads: int | None = 1,
+) -> SegTrainResult:
+    """Split per category, prepare the training meshes, fit, and save the model to ``out``.
+
+    The held-out meshes of the split are not read here (``evaluate`` reads them). Meshes or
+    label files that cannot be used are reported and skipped.
+    """
+    config = config or SegConfig()
+    say: Callable[..., object] = print if verbose else _quiet
+    entries = read_labels(
+        data_dir, labels, categories=categories, max_per_category=max_per_category
+    )
+    parts = read_parts(seg_dir)
+    train_entries, test_entries = split_per_category(entries, config.test_fraction, config.seed)
+    say(
+        f"{len(entries)} meshes in {len({e.category for e in entries})} categories; "
+        f"{len(train_entries)} to train on, {len(test_entries)} held out (seed {config.seed})"
+    )
+    cache_dir = usable_cache_dir(cache, use_cache, say)
+    with torch_threads(threads):
+        t0 = time.perf_counter()
+        samples, failures = prepare(
+            train_entries, data_dir, seg_dir, parts, config, cache_dir, progress
+        )
+        operators_s = time.perf_counter() - t0
+        say(f"operators and features of {len(samples)} meshes: {operators_s:.1f} s")
+        for name, why in failures.items():
+            say(f"  skipped {name}: {why}")
+        t0 = time.perf_counter()
+        model, mean, std, history = fit(samples, parts, config, progress)
+        training_s = time.perf_counter() - t0
+    say(f"trained {config.epochs} epochs in {training_s:.1f} s: final loss {history[-1]:.4f}")
+    checkpoint: dict[str, Any] = {
+        "format": FORMAT,
+        "config": asdict(config),
+        "parts": parts,
+        "in_features": int(samples[0].features.shape[1]),
+        "state_dict": model.state_dict(),
+        "feature_mean": mean,
+        "feature_std": std,
+        "split": {"train": [e.file for e in train_entries], "test": [e.file for e in test_entries]},
+        "train_digests": {s.file: file_digest(Path(data_dir) / s.file) for s in samples},
+        "failures": failures,
+        "history": history,
+        "timing": {"operators_s": operators_s, "training_s": training_s},
+    }
+    out_path = None
+    if out is not None:
+        out_path = Path(out)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(checkpoint, out_path)
+        say(f"saved {str(out_path)!r}")
+    return SegTrainResult(checkpoint, failures, operators_s, training_s, out_path)
+
+
+def load_model(
+    model: str | Path | dict[str, Any],
+) -> tuple[PartSegmenter, dict[str, Any], SegConfig]:
+    """(network in eval mode, the checkpoint, its ``SegConfig``) from a path or a loaded dict."""
+    if isinstance(model, dict):
+        ckpt = model
+    else:
+        path = Path(model)
+        if not path.is_file():
+            raise FileNotFoundError(f"model file not found: {str(path)!r}")
+        ckpt = torch.load(path, weights_only=True)
+        if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+            got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+            raise ValueError(
+                f"{str(path)!r} is not a model saved by segment train (format {got!r})"
+            )
+    known = {f.name for f in fields(SegConfig)}
+    config = SegConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+    parts: dict[str, list[str]] = ckpt["parts"]
+    net = PartSegmenter(
+        ckpt["in_features"],
+        {c: len(p) for c, p in parts.items()},
+        config.width,
+        config.blocks,
+        config.dropout,
+        config.gradient_features,
+    )
+    net.load_state_dict(ckpt["state_dict"])
+    net.eval()
+    return net, ckpt, config
