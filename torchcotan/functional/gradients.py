@@ -252,16 +252,7 @@ def _local_positions(mesh: SimplexMesh) -> Tensor:
 def apply_vertex_gradient(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:
     """``(V, d, C)`` per-vertex gradients of X (V, C) from the operator's values (d, nnz).
 
-    One gather-scatter over the pattern for all d components; differentiable w.r.t. values
+    d CSR products on the pattern (``SparsityPattern.matmul``); differentiable w.r.t. values
     and X.
     """
-    rows, cols = pattern.indices
-    if values.ndim != 2 or values.shape[1] != pattern.nnz:
-        raise ValueError(
-            f"values must have shape (d, {pattern.nnz}) for this pattern, got {tuple(values.shape)}"
-        )
-    if X.ndim != 2 or X.shape[0] != pattern.num_verts:
-        raise ValueError(f"X must have shape ({pattern.num_verts}, C), got {tuple(X.shape)}")
-    contrib = values.T[:, :, None] * X.index_select(0, cols)[:, None, :]  # (nnz, d, C)
-    out = X.new_zeros((pattern.num_verts, values.shape[0], X.shape[1]))
-    return out.index_add(0, rows, contrib.to(X.dtype))
+    return pattern.matmul(values.to(X.dtype), X).permute(1, 0, 2)

@@ -488,6 +488,9 @@ def _block_eigsh(
     ks = _KrylovSchur(n, b, mmax + b, mass, op, np.random.default_rng(seed), null, -1.0 / sigma)
     s, exact_left = 1, 2  # the first steps are exact (cheap: the basis is small)
     last: tuple[int, float] | None = None  # (solves, worst relative residual) at the last test
+    # the Ritz pairs (an eigh of T, the dearest step on small meshes) are tested at restarts and
+    # once the basis could hold the wanted pairs, then where the residuals' rate predicts
+    next_test = ks.solves + (k - ks.nlock + 2 * b)
     while True:
         room = (mmax - ks.m) // b
         if exact_left > 0:
@@ -501,6 +504,8 @@ def _block_eigsh(
             s = max(1, s // 2) if got > _TOO_MUCH else min(2 * s, _GROUP)
         want = k - ks.nlock
         restart = ks.m + b > mmax
+        if not restart and ks.solves < next_test and ks.solves < budget:
+            continue
         keep = min(ks.m - ks.nlock - b, want + max(b, (mmax - k) // 2))
         theta, S, res = ks.ritz(keep if restart else want)
         conv = res[:want] <= tol * np.abs(theta[:want])
@@ -511,9 +516,12 @@ def _block_eigsh(
         # the next group ends where the residuals, shrinking as fast as since the last test,
         # would reach tol: fewer solves past convergence
         worst = float(np.max(res[:want] / np.abs(theta[:want]))) if theta.size >= want else np.inf
+        next_test = ks.solves + b
         if last is not None and worst < last[1] and np.isfinite(worst):
             rate = np.log(last[1] / worst) / (ks.solves - last[0])
-            s = max(1, min(s, int(np.ceil(np.log(worst / tol) / rate / b))))
+            needed = int(np.ceil(np.log(worst / tol) / rate))
+            s = max(1, min(s, int(np.ceil(needed / b))))
+            next_test = ks.solves + max(b, int(0.8 * needed))
         last = (ks.solves, worst)
         if restart:
             ks.restart(theta, S, np.flatnonzero(conv), keep, float(theta[want - 1]))

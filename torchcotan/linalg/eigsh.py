@@ -25,8 +25,22 @@ from ..topology import connected_components
 from .block_eigs import NotConvergedError, block_eigsh, single_threaded_blas
 from .cholesky import CholeskyFactor
 
-DENSE_LIMIT = 1500  # below this many rows, or when k is close to their number, solve densely
+# Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
+# 6000 vertices, k = 16, 64, 128): LAPACK's dense eigh wins up to about 500 rows and wherever
+# k is above a quarter of them (n = 600, k = 128: 0.067 s dense, 0.068 s ARPACK, 0.115 s block);
+# above, the block solver, with a basis of 2 k + 32 on meshes up to 20k vertices (at n = 1500,
+# k = 128: 0.155 s against 0.229 s with its large-mesh default of 4 k + 96, whose Ritz steps cost
+# more than they save there). ARPACK is faster for k <= 32 (0.010 s against 0.024 s at n = 1500,
+# k = 16) but can miss copies of multiple eigenvalues (symmetric meshes), so it stays the fallback.
+DENSE_LIMIT = 500
+SMALL_BASIS_LIMIT = 20_000
 BLOCK_MAX_SOLVES: int | None = None  # the block solver's budget (None: its default)
+
+
+def choose_method(n: int, k: int) -> str:
+    """The solver ``generalized_eigsh`` uses for k pairs of an n-row pencil: "dense" or "block"
+    (see the crossovers above; ARPACK is the block solver's fallback)."""
+    return "dense" if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1 else "block"
 
 
 def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -36,12 +50,15 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray]:
         evals (k,) and M-orthonormal evecs (n, k), float64 numpy arrays.
     """
     n = L.shape[0]
-    if n <= DENSE_LIMIT or k >= n - 1:
+    if choose_method(n, k) == "dense":
         return scipy.linalg.eigh(L.toarray(), M.toarray(), subset_by_index=(0, k - 1))
     sigma, solve = shift_invert_solver(L, M)
+    basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
         null = component_indicators(L, k)
-        return block_eigsh(L, M, k, sigma, solve, max_solves=BLOCK_MAX_SOLVES, nullspace=null)
+        return block_eigsh(
+            L, M, k, sigma, solve, max_solves=BLOCK_MAX_SOLVES, nullspace=null, max_basis=basis
+        )
     except NotConvergedError:
         return arpack_eigsh(L, M, k, sigma, solve)
 

@@ -134,12 +134,36 @@ class SparsityPattern:
     def matvec(self, values: Tensor, x: Tensor) -> Tensor:
         """A x for the matrix with ``values`` (nnz,) on this pattern; x (V,) or (V, C).
 
-        A gather-scatter, O(nnz C), differentiable with respect to values and x (any device).
+        A CSR product (the backend's kernel), differentiable with respect to values and x:
+        ``xbar = A^T ybar`` on the same pattern (its transpose is a permutation of the values),
+        ``values_bar_p = ybar_row(p) . x_col(p)``.
         """
-        rows, cols = self.indices
         xs = x if x.ndim == 2 else x[:, None]
-        y = torch.zeros_like(xs).index_add(0, rows, values[:, None] * xs.index_select(0, cols))
+        y = _PatternMatmul.apply(values[None], xs, self)[0]
         return y if x.ndim == 2 else y[:, 0]
+
+    def matmul(self, values: Tensor, X: Tensor) -> Tensor:
+        """``A_c X`` for d matrices on this pattern at once: values (d, nnz), X (V, C) -> (d, V, C);
+        differentiable as ``matvec``."""
+        if values.ndim != 2 or values.shape[1] != self.nnz:
+            raise ValueError(
+                f"values must have shape (d, {self.nnz}) for this pattern, got {tuple(values.shape)}"
+            )
+        if X.ndim != 2 or X.shape[0] != self.num_verts:
+            raise ValueError(f"X must have shape ({self.num_verts}, C), got {tuple(X.shape)}")
+        return _PatternMatmul.apply(values, X, self)
+
+    @property
+    def transpose_positions(self) -> Tensor:
+        """(nnz,) int64: ``values[transpose_positions]`` are the values of the transposed matrix."""
+        perm = self.__dict__.get("_transpose")
+        if perm is None or perm.device != self.device:
+            perm = torch.empty(self.nnz, dtype=torch.int64, device=self.device)
+            perm[self.upper_pos] = self.lower_pos
+            perm[self.lower_pos] = self.upper_pos
+            perm[self.diag_pos] = self.diag_pos
+            self.__dict__["_transpose"] = perm
+        return perm
 
     def laplacian_matmul(self, weights: Tensor, X: Tensor) -> Tensor:
         """``L(w) X`` for edge weights w (B, E) and X (B', V, C), B' in (1, B): (max(B, B'), V, C).
@@ -207,6 +231,7 @@ class SparsityPattern:
         state = dict(self.__dict__)
         state["factors"] = {}  # solver handles are process-local
         state["_layouts"] = {}
+        state.pop("_transpose", None)
         return state
 
 
@@ -233,6 +258,40 @@ class _Assemble(torch.autograd.Function):
             goff = goff + gdiag[:, p.edges[:, 0]] + gdiag[:, p.edges[:, 1]]
             return goff, None, None, None
         return goff, gdiag, None, None
+
+
+class _PatternMatmul(torch.autograd.Function):
+    """Y_c = A_c X for values (d, nnz) on a pattern, X (V, C): (d, V, C), by CSR products."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, values: Tensor, X: Tensor, pattern: SparsityPattern) -> Tensor:
+        ctx.save_for_backward(values, X)
+        ctx.pattern = pattern  # type: ignore[attr-defined]
+        return _csr_products(pattern, values.detach(), X.detach())
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+        values, X = ctx.saved_tensors
+        p = ctx.pattern
+        gvals = gX = None
+        if ctx.needs_input_grad[1]:
+            gX = _csr_products(p, values[:, p.transpose_positions], gY).sum(0).to(X.dtype)
+        if ctx.needs_input_grad[0]:
+            rows, cols = p.indices
+            gvals = (gY.index_select(1, rows) * X.index_select(0, cols)[None]).sum(-1)
+        return gvals, gX, None
+
+
+def _csr_products(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:
+    """(d, V, C): the CSR product of every row of values (d, nnz) with X (V, C) or (d, V, C)."""
+    layout = pattern.layout_on(values.device)
+    kernels = _backend.select(values)
+    out = []
+    for c in range(values.shape[0]):
+        x = X[c] if X.ndim == 3 else X
+        out.append(kernels.csr_matmul(layout, values[c].contiguous(), x.to(values.dtype)))
+    return torch.stack(out)
 
 
 class _LaplacianMatmul(torch.autograd.Function):

@@ -19,6 +19,22 @@ from .gradient_features import SpatialGradientFeatures
 POOL_MODES = ("mean", "max", "mean+max")
 
 
+class Dropout(nn.Dropout):
+    """``torch.nn.Dropout`` with the mask drawn by ``torch.rand_like``: the same computation (in
+    training, zero each entry with probability p and scale the rest by 1 / (1 - p)), about three
+    times faster on the CPU than the Bernoulli sampler ``torch.nn.functional.dropout`` uses (2.0
+    against 0.64 ms for a (1500, 64) float32 tensor here), which made dropout a fifth of a
+    DiffusionNet training step on meshes of that size."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        if not self.training or self.p == 0.0:
+            return x
+        if self.p == 1.0:
+            return torch.zeros_like(x)
+        keep = torch.rand_like(x) >= self.p
+        return x * (keep.to(x.dtype) / (1.0 - self.p))
+
+
 class DiffusionNetBlock(nn.Module):
     """One DiffusionNet block: ``out = x + MLP([x, diffuse(x), gradient features])``.
 
@@ -83,7 +99,7 @@ class DiffusionNetBlock(nn.Module):
         layers: list[nn.Module] = []
         for i in range(len(sizes) - 1):
             if i > 0:
-                layers += [nn.ReLU(), nn.Dropout(p)]
+                layers += [nn.ReLU(), Dropout(p)]
             layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         self.mlp = nn.Sequential(*layers)
 
