@@ -20,6 +20,7 @@ from .laplacian import (
 )
 from .precompute import compute_operators
 from .regularizers import laplacian_smoothing_loss
+from .robust import intrinsic_delaunay, intrinsic_mollification, robust_laplacian, tufted_cover
 from .signatures import (
     default_energies,
     default_times,
@@ -43,14 +44,18 @@ __all__ = [
     "dirichlet_energy",
     "heat_kernel_signature",
     "implicit_diffusion",
+    "intrinsic_delaunay",
+    "intrinsic_mollification",
     "laplacian_eigs",
     "laplacian_smoothing",
     "laplacian_smoothing_loss",
     "mass_matrix",
+    "robust_laplacian",
     "simplex_gradients",
     "simplex_volumes",
     "solve_shifted",
     "spectral_diffusion",
     "squared_edge_lengths",
+    "tufted_cover",
     "wave_kernel_signature",
 ]

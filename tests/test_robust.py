@@ -1,0 +1,225 @@
+"""Robust operators: intrinsic mollification, intrinsic Delaunay, the tufted cover and
+robust_laplacian against the C++ reference (robust-laplacian) on real and corrupted meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from conftest import kuhn_mesh, load
+
+import torchcotan as tc
+from torchcotan.functional.robust import (
+    intrinsic_delaunay,
+    intrinsic_mollification,
+    operators_of,
+    robust_laplacian,
+    tufted_cover,
+)
+
+robust_laplacian_ref = pytest.importorskip("robust_laplacian")
+
+
+def _ref(verts: torch.Tensor, faces: torch.Tensor, factor: float) -> tuple[np.ndarray, np.ndarray]:
+    L, M = robust_laplacian_ref.mesh_laplacian(
+        np.ascontiguousarray(verts.numpy()),
+        np.ascontiguousarray(faces.numpy()),
+        mollify_factor=factor,
+    )
+    return L.toarray(), M.diagonal()
+
+
+def _close(verts: torch.Tensor, faces: torch.Tensor, factor: float = 1e-5) -> None:
+    L, M = robust_laplacian(verts, faces, factor)
+    Lr, Mr = _ref(verts, faces, factor)
+    Ld = L.to_dense().numpy()
+    assert np.abs(Ld - Lr).max() <= 1e-10 * np.abs(Lr).max()
+    assert np.abs(M.to_dense().numpy().diagonal() - Mr).max() <= 1e-10 * Mr.max()
+
+
+def _corrupt(
+    kind: str, verts: torch.Tensor, faces: torch.Tensor, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A damaged copy of a mesh (see the module docstring of the test)."""
+    rng = np.random.default_rng(seed)
+    v, f = verts.clone(), faces.clone()
+    V, F = v.shape[0], f.shape[0]
+    pick = torch.from_numpy(rng.choice(F, size=max(1, F // 50), replace=False))
+    if kind == "needles":  # move a corner almost onto another: weights ~1e10
+        a, b = f[pick, 0], f[pick, 1]
+        v[a] = v[b] + 1e-9 * (v[a] - v[b])
+    elif kind == "zero-area":  # a corner exactly on the opposite edge's midpoint
+        a, b, c = f[pick, 0], f[pick, 1], f[pick, 2]
+        v[a] = 0.5 * (v[b] + v[c])
+    elif kind == "flipped-orientation":
+        f[pick] = f[pick][:, [0, 2, 1]]
+    elif kind == "fins":  # extra triangles on existing edges: non-manifold edges
+        a, b, c = f[pick, 0], f[pick, 1], f[pick, 2]
+        tip = (v[a] + v[b]) / 2 + 0.3 * (v[c] - v[a]).norm(dim=1, keepdim=True) * torch.tensor(
+            [0.3, 0.9, 0.2], dtype=v.dtype
+        )
+        v = torch.cat([v, tip])
+        f = torch.cat([f, torch.stack([a, b, V + torch.arange(pick.numel())], 1)])
+    elif kind == "unreferenced":
+        v = torch.cat([v, torch.from_numpy(rng.normal(size=(5, 3)))])
+    elif kind == "split-vertices":  # coincident duplicates of some vertices, faces use either
+        idx = torch.from_numpy(rng.choice(V, size=max(1, V // 20), replace=False))
+        v = torch.cat([v, v[idx]])
+        remap = torch.arange(V)
+        remap[idx] = V + torch.arange(idx.numel())
+        half = torch.from_numpy(rng.random(F) < 0.5)
+        f = torch.where(half[:, None], remap[f], f)
+    elif kind == "tiny-component":
+        tri = torch.tensor([[0.0, 0, 0], [1e-4, 0, 0], [0, 1e-4, 0]], dtype=v.dtype) + 5.0
+        f = torch.cat([f, torch.tensor([[V, V + 1, V + 2]])])
+        v = torch.cat([v, tri])
+    else:
+        raise ValueError(kind)
+    return v, f
+
+
+SURFACES = ["spot.obj", "bunny.off", "3holes.off", "camelhead.off"]
+CORRUPTIONS = [
+    "needles",
+    "zero-area",
+    "flipped-orientation",
+    "fins",
+    "unreferenced",
+    "split-vertices",
+    "tiny-component",
+]
+
+
+@pytest.mark.parametrize("name", SURFACES)
+@pytest.mark.parametrize("factor", [1e-5, 0.0])
+def test_matches_the_reference(name: str, factor: float) -> None:
+    _close(*load(name), factor)
+
+
+@pytest.mark.parametrize("kind", CORRUPTIONS)
+def test_matches_the_reference_on_corrupted_meshes(kind: str) -> None:
+    verts, faces = _corrupt(kind, *load("bunny.off"))
+    _close(verts, faces, 1e-5)
+
+
+@pytest.mark.parametrize("kind", [*CORRUPTIONS, "duplicate-faces"])
+def test_properties_and_finite_gradients(kind: str) -> None:
+    verts, faces = load("spot.obj")
+    if kind == "duplicate-faces":
+        faces = torch.cat([faces, faces[:40], faces[100:120, [1, 2, 0]]])
+    else:
+        verts, faces = _corrupt(kind, verts, faces, seed=1)
+    v = verts.clone().requires_grad_(True)
+    L, M = robust_laplacian(v, faces)
+    Ld = L.to_dense()
+    off = Ld - torch.diag(torch.diagonal(Ld))
+    assert float(off.max()) <= 1e-6 * float(Ld.abs().max())  # no negative weights
+    used = torch.zeros(verts.shape[0], dtype=torch.bool)
+    used[faces.reshape(-1)] = True
+    torch.testing.assert_close(
+        Ld[used].sum(1),
+        torch.zeros(int(used.sum()), dtype=Ld.dtype),
+        rtol=0,
+        atol=1e-9 * float(Ld.abs().max()),
+    )
+    # a vertex in no face: an identity row (the reference's convention), positive mass
+    assert torch.equal(Ld[~used], torch.eye(verts.shape[0], dtype=Ld.dtype)[~used])
+    assert bool((M.to_dense().diagonal() > 0).all())
+    assert bool(torch.isfinite(Ld).all()) and bool(torch.isfinite(M.to_dense()).all())
+    x = torch.randn(verts.shape[0], dtype=verts.dtype, generator=torch.Generator().manual_seed(0))
+    loss = (L.values() ** 2).sum() + (M.values() * x.abs()).sum() + x @ (L @ x)
+    loss.backward()
+    assert v.grad is not None and bool(torch.isfinite(v.grad).all())
+
+
+def test_gradients_through_mollification_and_flips() -> None:
+    # a small non-Delaunay, non-manifold patch; the combinatorics stay put under gradcheck's steps
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.3, seed=2)
+    verts = torch.cat([verts, 0.2 * torch.sin(3 * verts[:, :1])], 1)
+    faces = torch.cat([faces, torch.tensor([[0, 1, verts.shape[0]]])])
+    verts = torch.cat([verts, torch.tensor([[0.1, 0.05, 0.3]], dtype=verts.dtype)])
+    tri = tc.functional.robust.robust_triangulation(verts, faces, 1e-3)
+    assert tri.flips > 0
+    v = verts.clone().requires_grad_(True)
+
+    def values(x: torch.Tensor) -> torch.Tensor:
+        L, M = robust_laplacian(x, faces, 1e-3)
+        return torch.cat([L.coalesce().values(), M.coalesce().values()])
+
+    assert torch.autograd.gradcheck(values, (v,), atol=1e-6)
+
+
+def test_intrinsic_delaunay_makes_every_weight_nonnegative() -> None:
+    verts, faces = load("spot.obj")
+    plain = tc.cotan_weights(verts, faces)[1]
+    assert int((plain < 0).sum()) > 0
+    tri = intrinsic_delaunay(verts, faces)
+    assert tri.flips > 0 and not tri.cover
+    w, mass, _ = operators_of(tri)
+    assert float(w.min()) >= -1e-6
+    torch.testing.assert_close(
+        mass.sum(), tc.simplex_volumes(verts, faces).sum()
+    )  # flips keep area
+    sq = tc.squared_edge_lengths(verts, faces)
+    again = intrinsic_delaunay(sq, faces, lengths=True)  # from lengths alone: the same
+    torch.testing.assert_close(again.sq_lengths, tri.sq_lengths)
+    with pytest.raises(ValueError, match=r"non-manifold\): use tufted_cover"):
+        intrinsic_delaunay(
+            verts,
+            torch.cat(
+                [faces, faces[:1, [0, 1]].new_tensor([[faces[0, 0], faces[0, 1], faces[5, 2]]])]
+            ),
+        )
+
+
+def test_tufted_cover_is_closed_and_manifold() -> None:
+    verts, faces = _corrupt("fins", *load("bunny.off"))
+    cover, lengths, twin, eid = tufted_cover(verts, faces)
+    assert cover.shape == (2 * faces.shape[0], 3) and (twin >= 0).all()
+    assert np.array_equal(twin[twin], np.arange(twin.shape[0]))
+    assert np.bincount(eid).max() == 2 and np.bincount(eid).min() == 2
+    assert lengths.shape == (1, eid.max() + 1)
+
+
+def test_mollification_rules() -> None:
+    verts, faces = load("spot.obj")
+    sq = tc.squared_edge_lengths(verts, faces)
+    # a mesh with the margin already is left alone
+    torch.testing.assert_close(intrinsic_mollification(sq, faces, 1e-5), sq, rtol=0, atol=0)
+    # Sharp & Crane's rule on a needle: every triangle inequality then has the margin
+    bad_v, bad_f = _corrupt("zero-area", verts, faces)
+    bsq = tc.squared_edge_lengths(bad_v, bad_f)
+    out = intrinsic_mollification(bsq, bad_f, 1e-3).sqrt()
+    mean = tc.cotan_weights(bad_v, bad_f)[0]
+    lengths = (bad_v[mean[:, 0]] - bad_v[mean[:, 1]]).norm(dim=1).mean()
+    l01, l02, l12 = out.unbind(-1)
+    margin = torch.stack([l01 + l02 - l12, l01 + l12 - l02, l02 + l12 - l01]).min()
+    assert float(margin) >= 1e-3 * float(lengths) * (1 - 1e-9)
+    # any n: after the change every simplex's Gram matrix has lambda_min >= delta^2
+    tv, tets = load("octopus-low.mesh")
+    tv = tv.clone()
+    a, b, c = tv[tets[0, 1]], tv[tets[0, 2]], tv[tets[0, 3]]
+    normal = torch.linalg.cross(b - a, c - a)
+    tv[tets[0, 0]] = (a + b + c) / 3 + 1e-4 * normal / normal.norm().sqrt()  # a sliver
+    tsq = tc.squared_edge_lengths(tv, tets)
+    moll = intrinsic_mollification(tsq, tets, 1e-2)
+    from torchcotan.functional.robust import _mean_edge, _smallest_gram_eigenvalues
+
+    delta = 1e-2 * _mean_edge(tsq.sqrt()[None], tc.SimplexMesh(tets))
+    assert float(_smallest_gram_eigenvalues(moll[None], 3).min()) >= float(delta**2) * (1 - 1e-9)
+    assert float(_smallest_gram_eigenvalues(tsq[None], 3).min()) < float(delta**2)
+    v = tsq[:20].clone().requires_grad_(True)
+    # the sliver's lambda_min (about 4e-11) is far below gradcheck's default step of 1e-6
+    assert torch.autograd.gradcheck(
+        lambda s: intrinsic_mollification(s, tets[:20], 1e-2), (v,), eps=1e-9, atol=1e-5
+    )
+    with pytest.raises(ValueError, match=r"factor must be a float >= 0"):
+        intrinsic_mollification(tsq, tets, -1.0)
+
+
+def test_ambiguous_inputs_need_a_word() -> None:
+    verts = torch.rand(4, 3, dtype=torch.float64)
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]])
+    with pytest.raises(ValueError, match=r"pass lengths=True or lengths=False"):
+        intrinsic_delaunay(verts, faces)
+    assert intrinsic_delaunay(verts, faces, lengths=False).faces.shape == (4, 3)
