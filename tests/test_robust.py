@@ -223,3 +223,33 @@ def test_ambiguous_inputs_need_a_word() -> None:
     with pytest.raises(ValueError, match=r"pass lengths=True or lengths=False"):
         intrinsic_delaunay(verts, faces)
     assert intrinsic_delaunay(verts, faces, lengths=False).faces.shape == (4, 3)
+
+
+def test_voronoi_mass_against_libigl() -> None:
+    igl = pytest.importorskip("igl")
+    for name in ("spot.obj", "camelhead.off"):
+        verts, faces = load(name)
+        ours = tc.mass_matrix(verts, faces, kind="voronoi").to_dense().diagonal().numpy()
+        ref = igl.massmatrix(verts.numpy(), faces.numpy(), igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+        np.testing.assert_allclose(ours, ref, rtol=1e-10, atol=1e-14 * ref.max())
+        torch.testing.assert_close(float(ours.sum()), float(tc.simplex_volumes(verts, faces).sum()))
+    v = load("bunny.off")[0][:60].clone().requires_grad_(True)
+    small = load("bunny.off")[1]
+    small = small[(small < 60).all(1)]
+    assert torch.autograd.gradcheck(
+        lambda x: tc.mass_matrix(x, small, "voronoi", num_verts=60).to_dense().diagonal(), (v,)
+    )
+    with pytest.raises(
+        ValueError, match=r'kind="voronoi" is defined for triangle meshes \(n = 2\), got n = 3'
+    ):
+        tc.mass_matrix(*load("octopus-low.mesh"), kind="voronoi")
+
+
+def test_uniform_laplacian() -> None:
+    _, faces = load("bunny.off")
+    L = tc.uniform_laplacian(faces).to_dense()
+    edges = tc.SimplexMesh(faces).edges
+    ref = torch.zeros_like(L)
+    ref[edges[:, 0], edges[:, 1]] = ref[edges[:, 1], edges[:, 0]] = -1.0
+    ref -= torch.diag(ref.sum(1))
+    assert torch.equal(L, ref)

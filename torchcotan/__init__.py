@@ -28,6 +28,7 @@ from .functional import (
     solve_shifted,
     squared_edge_lengths,
     tufted_cover,
+    uniform_laplacian,
     wave_kernel_signature,
 )
 from .kernels.edges import simplex_edge_order
@@ -69,6 +70,7 @@ __all__ = [
     "solve_shifted",
     "squared_edge_lengths",
     "tufted_cover",
+    "uniform_laplacian",
     "use_backend",
     "wave_kernel_signature",
 ]

@@ -115,7 +115,19 @@ def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]
     return (sq if sq.ndim == 3 else sq.unsqueeze(0)), sq.ndim == 3
 
 
-def check_mass_kind(kind: Any) -> str:
-    if kind not in ("lumped", "full"):
-        raise ValueError(f'kind must be "lumped" or "full", got {kind!r}')
+MASS_KINDS = ("lumped", "full", "voronoi")
+
+
+def check_mass_kind(kind: Any, n: int | None = None) -> str:
+    """A mass matrix kind: "lumped" (barycentric), "full" (P1) or "voronoi" (triangles only)."""
+    if kind not in MASS_KINDS:
+        raise ValueError(
+            f'kind must be "lumped" or "full", got {kind!r} ("voronoi" too, for triangle meshes)'
+        )
+    if kind == "voronoi" and n is not None and n != 2:
+        raise ValueError(
+            f'kind="voronoi" is defined for triangle meshes (n = 2), got n = {n}: the '
+            "circumcentric dual cells of tetrahedra and higher simplices have negative volume "
+            'where the mesh is not Delaunay; use kind="lumped" or "full"'
+        )
     return str(kind)

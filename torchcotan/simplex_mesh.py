@@ -192,18 +192,48 @@ class SimplexMesh:
         )[:, : self.num_edges]
         return self.pattern.assemble(off, diag, sign=1.0)
 
+    def _voronoi(self, v: Tensor) -> Tensor:
+        """(B, V) Meyer et al.'s mixed Voronoi areas of a triangle mesh (libigl's VORONOI mass):
+        per triangle, the Voronoi area ``(l_ij^2 cot k + l_ik^2 cot j) / 8`` at each corner i
+        when no angle is obtuse, else half the area to the obtuse corner and a quarter to the
+        others. Degenerate triangles give zero."""
+        sq = squared_edge_lengths_unchecked(v, self.simplices)  # (B, S, 3): 01, 02, 12
+        w = ka.IntrinsicPairWeights.apply(sq.contiguous(), 2, degeneracy_tol(v.dtype))  # cot/2
+        area = self._volumes(v)  # (B, S)
+        # corner 0 touches edges 01, 02; corner 1: 01, 12; corner 2: 02, 12
+        l2w = sq * w  # (l^2 cot(opposite)) / 2 per edge
+        vor = (
+            torch.stack(
+                [l2w[..., 0] + l2w[..., 1], l2w[..., 0] + l2w[..., 2], l2w[..., 1] + l2w[..., 2]],
+                -1,
+            )
+            / 4.0
+        )
+        # the angle at corner c is obtuse when the weight of the opposite edge is negative
+        obtuse = torch.stack([w[..., 2] < 0, w[..., 1] < 0, w[..., 0] < 0], -1)
+        any_obtuse = obtuse.any(-1, keepdim=True)
+        mixed = torch.where(obtuse, area[..., None] / 2, area[..., None] / 4)
+        local = torch.where(any_obtuse, mixed, vor)
+        out = local.new_zeros((local.shape[0], self.num_verts))
+        return out.index_add(1, self.simplices.reshape(-1), local.reshape(local.shape[0], -1))
+
+    def _diagonal_mass(self, v: Tensor, vol: Tensor, kind: str) -> Tensor:
+        return self._voronoi(v) if kind == "voronoi" else self._lumped(vol)
+
     def mass_matrix(self, verts: Tensor, kind: str = "lumped") -> Tensor:
         """Mass matrix M, sparse COO (V, V) or (B, V, V); differentiable with respect to verts.
 
-        ``kind="lumped"``: diagonal, ``M_ii = 1/(n+1) sum_{s ∋ i} vol(s)``.
+        ``kind="lumped"``: diagonal, ``M_ii = 1/(n+1) sum_{s ∋ i} vol(s)`` (barycentric).
         ``kind="full"``: the consistent P1 mass, ``M_ab = vol(s) (1 + delta_ab) / ((n+1)(n+2))``
         summed over simplices, with the sparsity pattern of L.
+        ``kind="voronoi"`` (triangles only): diagonal, Meyer et al.'s mixed Voronoi areas, the
+        default of libigl and gpytoolbox.
         """
-        kind = check_mass_kind(kind)
+        kind = check_mass_kind(kind, self.n)
         v, batched = self.check_verts(verts)
         vol = self._volumes(v)
-        if kind == "lumped":
-            diag = self._lumped(vol)
+        if kind != "full":
+            diag = self._diagonal_mass(v, vol, kind)
             return self.pattern.sparse_diagonal(diag if batched else diag[0])
         values = self._full_mass_values(vol)
         return self.pattern.sparse(values if batched else values[0])
@@ -211,16 +241,19 @@ class SimplexMesh:
     def operator_values(self, verts: Tensor, kind: str = "lumped") -> OperatorValues:
         """L's values (nnz,) on ``pattern`` and the mass, from one check of verts (V, m).
 
-        ``kind="lumped"`` gives the masses (V,), ``"full"`` the full mass matrix's values (nnz,).
-        This is what the algorithms of ``torchcotan.functional`` build on; differentiable.
+        ``kind="lumped"`` or ``"voronoi"`` gives the masses (V,), ``"full"`` the full mass
+        matrix's values (nnz,). This is what the algorithms of ``torchcotan.functional`` build on;
+        differentiable.
         """
-        kind = check_mass_kind(kind)
+        kind = check_mass_kind(kind, self.n)
         v, batched = self.check_verts(verts)
         if batched:
             raise ValueError(f"verts must have shape (V, m) here, got {tuple(verts.shape)}")
         L = self.pattern.laplacian_values(self._weights(v))[0]
         vol = self._volumes(v)
-        mass = self._lumped(vol)[0] if kind == "lumped" else self._full_mass_values(vol)[0]
+        mass = (
+            self._full_mass_values(vol) if kind == "full" else self._diagonal_mass(v, vol, kind)
+        )[0]
         return OperatorValues(L, mass)
 
     def apply_laplacian(self, verts: Tensor, X: Tensor) -> Tensor:

@@ -17,6 +17,7 @@ from .laplacian import (
     simplex_volumes,
     solve_shifted,
     squared_edge_lengths,
+    uniform_laplacian,
 )
 from .precompute import compute_operators
 from .regularizers import laplacian_smoothing_loss
@@ -57,5 +58,6 @@ __all__ = [
     "spectral_diffusion",
     "squared_edge_lengths",
     "tufted_cover",
+    "uniform_laplacian",
     "wave_kernel_signature",
 ]

@@ -10,6 +10,7 @@ L is positive semidefinite, ``L_ij = -w_ij`` (i != j), ``L_ii = sum_j w_ij``; li
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 from .._checks import check_mass_kind
@@ -83,6 +84,8 @@ def mass_matrix(
 
     ``kind="lumped"``: diagonal, ``M_ii = 1/(n+1) sum_{s ∋ i} vol(s)``. ``kind="full"``: the
     consistent P1 mass, ``M_ab = vol(s) (1 + delta_ab) / ((n+1)(n+2))`` summed over simplices.
+    ``kind="voronoi"`` (triangle meshes only; n >= 3 raises): diagonal, Meyer et al.'s mixed
+    Voronoi areas (libigl's and gpytoolbox's default).
     """
     check_mass_kind(kind)
     return as_mesh(verts, simplices, num_verts).mass_matrix(verts, kind=kind)
@@ -141,3 +144,18 @@ def solve_shifted(
     Shapes: verts (V, m), B (V,) or (V, C) -> like B.
     """
     return as_mesh(verts, simplices).solve_shifted(verts, B, t, kind)
+
+
+def uniform_laplacian(simplices: Simplices, num_verts: int | None = None) -> Tensor:
+    """The graph (umbrella) Laplacian of the mesh's edges: ``L_ij = -1`` on every edge,
+    ``L_ii`` the vertex degree (positive semidefinite, like the cotan L; float64).
+
+    Args:
+        simplices: (S, n + 1) (or a ``SimplexMesh``); num_verts: V (default max index + 1).
+
+    Returns:
+        Coalesced sparse COO (V, V).
+    """
+    mesh = _intrinsic_mesh(simplices, num_verts)
+    ones = torch.ones((1, mesh.num_edges), dtype=torch.float64, device=mesh.device)
+    return mesh.pattern.sparse(mesh.pattern.laplacian_values(ones)[0])

@@ -10,17 +10,34 @@ from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .._checks import check_mass_kind
-from ..linalg.eigsh import generalized_eigsh
+from ..linalg.eigsh import SolveInfo, generalized_eigsh
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
 from ._mesh import as_mesh
 
 
-class Eigenpairs(NamedTuple):
-    """``evals`` (k,) ascending and ``evecs`` (V, k), M-orthonormal: ``evecs.T @ M @ evecs = I``."""
-
+class _Pairs(NamedTuple):
     evals: Tensor
     evecs: Tensor
+
+
+class Eigenpairs(_Pairs):
+    """``evals`` (k,) ascending and ``evecs`` (V, k), M-orthonormal: ``evecs.T @ M @ evecs = I``.
+
+    A named pair (``evals, evecs = laplacian_eigs(...)``) that also carries ``info``, the
+    solver's ``SolveInfo`` (method, shift, residual, M-orthonormality, what failed on the way),
+    or None for pairs made by hand.
+    """
+
+    info: SolveInfo | None = None
+
+    def __repr__(self) -> str:
+        info = (
+            ""
+            if self.info is None
+            else f", method={self.info.method!r}, residual={self.info.residual:.2g}"
+        )
+        return f"Eigenpairs(k={self.evals.shape[-1]}, V={self.evecs.shape[0]}{info})"
 
 
 class _Eigs(torch.autograd.Function):
@@ -39,7 +56,10 @@ class _Eigs(torch.autograd.Function):
                 f"k must be at most the number of vertices with positive mass ({int(keep.sum())}), got {k}"
             )
         rows = np.nonzero(keep)[0]
-        evals, sub = generalized_eigsh(pattern.scipy(Lvals, rows), pattern.scipy(Mvals, rows), k)
+        evals, sub, info = generalized_eigsh(
+            pattern.scipy(Lvals, rows), pattern.scipy(Mvals, rows), k
+        )
+        _last_info[0] = info
         evecs = np.zeros((pattern.num_verts, k))
         evecs[keep] = sub
         ev = torch.from_numpy(evals).to(Lvals)
@@ -104,7 +124,14 @@ def laplacian_eigs(
 
     Returns:
         ``Eigenpairs(evals (k,) ascending, evecs (V, k))`` with ``evecs.T @ M @ evecs = I``, in
-        the dtype of verts (computed in float64).
+        the dtype of verts (computed in float64); ``.info`` says how (``SolveInfo``: the method
+        chosen from n and k, the shift, shifts that failed to factor, the residual and
+        M-orthonormality, both checked against 1e-8).
+
+    Raises:
+        ValueError: k out of range; ``NotPositiveDefiniteError`` (a ValueError) naming the
+            vertices of the needles when no shifted matrix factors and the mesh is too large
+            to solve densely.
     """
     check_mass_kind(kind)
     mesh = as_mesh(verts, simplices)
@@ -122,4 +149,9 @@ def laplacian_eigs(
     diag = mesh.pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
     evals, evecs = _Eigs.apply(L, M, mesh.pattern, k, degenerate_gap * max(scale, 1e-300))
-    return Eigenpairs(evals.to(verts.dtype), evecs.to(verts.dtype))
+    pairs = Eigenpairs(evals.to(verts.dtype), evecs.to(verts.dtype))
+    pairs.info = _last_info[0]
+    return pairs
+
+
+_last_info: list[SolveInfo | None] = [None]  # autograd.Function.apply returns tensors only

@@ -15,7 +15,7 @@ certain) liable to miss copies of a multiple eigenvalue on symmetric meshes.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
@@ -23,7 +23,7 @@ import scipy.sparse.linalg as sla
 
 from ..topology import connected_components
 from .block_eigs import NotConvergedError, block_eigsh, single_threaded_blas
-from .cholesky import CholeskyFactor
+from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 
 # Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
 # 6000 vertices, k = 16, 64, 128): LAPACK's dense eigh wins up to about 500 rows and wherever
@@ -37,30 +37,141 @@ SMALL_BASIS_LIMIT = 20_000
 BLOCK_MAX_SOLVES: int | None = None  # the block solver's budget (None: its default)
 
 
+SHIFTS = (1e-8, 1e-6, 1e-4)  # -sigma relative to the median L_ii / M_ii, tried in turn
+DENSE_FALLBACK_LIMIT = 8000  # the last resort where no shifted matrix factors
+TOLERANCE = 1e-8  # the residual and M-orthonormality every result is checked against
+
+
+class SolveInfo(NamedTuple):
+    """What ``generalized_eigsh`` did.
+
+    Attributes:
+        method: "dense", "block" (block Krylov-Schur), "arpack" (its fallback), with
+            "+refined" when one more shift-invert step and a Rayleigh-Ritz were needed.
+        shift: the sigma of ``L - sigma M`` that was factored (0 for "dense").
+        residual: ``max_k max_i |L phi_k - lambda_k M phi_k|_i / (max |L| max_i |phi_k|)``.
+        orthogonality: ``max |Phi^T M Phi - I|``.
+        notes: what was tried and failed on the way (empty on the first try).
+    """
+
+    method: str
+    shift: float
+    residual: float
+    orthogonality: float
+    notes: tuple[str, ...]
+
+
 def choose_method(n: int, k: int) -> str:
     """The solver ``generalized_eigsh`` uses for k pairs of an n-row pencil: "dense" or "block"
     (see the crossovers above; ARPACK is the block solver's fallback)."""
     return "dense" if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1 else "block"
 
 
-def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The k smallest eigenpairs of the scipy sparse pencil (L, M), ascending.
+def quality(L: Any, M: Any, evals: np.ndarray, evecs: np.ndarray) -> tuple[float, float]:
+    """(relative residual, M-orthonormality error) of eigenpairs (see ``SolveInfo``)."""
+    if evecs.size == 0:
+        return 0.0, 0.0
+    R = np.asarray(L @ evecs) - np.asarray(M @ evecs) * evals[None, :]
+    scale = float(abs(L).max()) * np.abs(evecs).max(axis=0)
+    res = float((np.abs(R).max(axis=0) / np.maximum(scale, np.finfo(float).tiny)).max())
+    G = evecs.T @ np.asarray(M @ evecs)
+    return res, float(np.abs(G - np.eye(G.shape[0])).max())
+
+
+def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+    """The k smallest eigenpairs of the scipy sparse pencil (L, M), ascending, and how they
+    were found.
+
+    The shift-invert solvers factor ``L - sigma M``; where that fails (numerically indefinite:
+    needles make L's entries reach 1e14 and more beside masses of 1e-10, and a tiny shift is lost
+    in rounding), sigma is escalated (``SHIFTS``); where every shift fails, a dense solve is the
+    last resort up to ``DENSE_FALLBACK_LIMIT`` rows. Every result is checked (residual and
+    M-orthonormality against ``TOLERANCE``); one more shift-invert step with a Rayleigh-Ritz
+    refines a result that misses it.
 
     Returns:
-        evals (k,) and M-orthonormal evecs (n, k), float64 numpy arrays.
+        evals (k,), M-orthonormal evecs (n, k) (float64 numpy arrays) and a ``SolveInfo``.
+
+    Raises:
+        NotPositiveDefiniteError: no shifted matrix could be factored and the problem is too
+            large to solve densely; the message names the vertices with the largest
+            ``L_ii / M_ii`` (the needles).
     """
     n = L.shape[0]
+    notes: list[str] = []
     if choose_method(n, k) == "dense":
-        return scipy.linalg.eigh(L.toarray(), M.toarray(), subset_by_index=(0, k - 1))
-    sigma, solve = shift_invert_solver(L, M)
+        return _dense(L, M, k, notes)
+    ratio = L.diagonal() / M.diagonal()
+    median = float(np.median(ratio)) if n else 1.0
+    for rel in SHIFTS:
+        sigma = -rel * median
+        try:
+            factor = CholeskyFactor.from_scipy(L - sigma * M)
+        except NotPositiveDefiniteError:
+            notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
+            continue
+        evals, evecs, method = _shift_invert(L, M, k, sigma, factor.solve_numpy)
+        res, orth = quality(L, M, evals, evecs)
+        for _ in range(2):
+            if res <= TOLERANCE and orth <= TOLERANCE:
+                break
+            notes.append(f"{method}: residual {res:.2g}, orthogonality {orth:.2g}; refined")
+            evals, evecs = _refine(L, M, evecs, factor.solve_numpy)
+            method = method.split("+")[0] + "+refined"
+            res, orth = quality(L, M, evals, evecs)
+        if not (res <= TOLERANCE and orth <= TOLERANCE) and n <= DENSE_FALLBACK_LIMIT:
+            notes.append(f"{method}: residual {res:.2g} after refinement: dense solve")
+            return _dense(L, M, k, notes)
+        return evals, evecs, SolveInfo(method, sigma, res, orth, tuple(notes))
+    if n <= DENSE_FALLBACK_LIMIT:
+        notes.append("no shift factored: dense solve")
+        return _dense(L, M, k, notes)
+    worst = np.argsort(-ratio)[:5]
+    raise NotPositiveDefiniteError(
+        f"no shifted matrix L - sigma M could be factored (sigma down to "
+        f"{-SHIFTS[-1] * median:.3g}): the mesh has degenerate simplices or needles whose cotan "
+        f"weights dwarf their masses, around vertices {worst.tolist()} (L_ii / M_ii up to "
+        f"{float(ratio[worst[0]]):.3g}, median {median:.3g}); use robust operators "
+        "(torchcotan.robust_laplacian, compute_operators(..., robust=True)) or clean the mesh "
+        "(torchcotan.cleaning)"
+    )
+
+
+def _dense(L: Any, M: Any, k: int, notes: list[str]) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+    evals, evecs = scipy.linalg.eigh(L.toarray(), M.toarray(), subset_by_index=(0, k - 1))
+    res, orth = quality(L, M, evals, evecs)
+    return evals, evecs, SolveInfo("dense", 0.0, res, orth, tuple(notes))
+
+
+def _shift_invert(
+    L: Any, M: Any, k: int, sigma: float, solve: Callable[[np.ndarray], np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, str]:
+    n = L.shape[0]
     basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
         null = component_indicators(L, k)
-        return block_eigsh(
+        evals, evecs = block_eigsh(
             L, M, k, sigma, solve, max_solves=BLOCK_MAX_SOLVES, nullspace=null, max_basis=basis
         )
+        return evals, evecs, "block"
     except NotConvergedError:
-        return arpack_eigsh(L, M, k, sigma, solve)
+        evals, evecs = arpack_eigsh(L, M, k, sigma, solve)
+        return evals, evecs, "arpack"
+
+
+def _refine(
+    L: Any, M: Any, X: np.ndarray, solve: Callable[[np.ndarray], np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """One shift-invert step ``Y = (L - sigma M)^{-1} M X``, M-orthonormalised, then the
+    Rayleigh-Ritz pairs of (L, M) in span(Y)."""
+    with single_threaded_blas():
+        Y = solve(np.ascontiguousarray(np.asarray(M @ X)))
+        G = Y.T @ np.asarray(M @ Y)
+        R = scipy.linalg.cholesky(0.5 * (G + G.T), lower=False)
+        Y = scipy.linalg.solve_triangular(R, Y.T, trans="T", lower=False).T
+        H = Y.T @ np.asarray(L @ Y)
+        evals, U = scipy.linalg.eigh(0.5 * (H + H.T))
+        return evals, Y @ U
 
 
 def shift_invert_solver(L: Any, M: Any) -> tuple[float, Callable[[np.ndarray], np.ndarray]]:

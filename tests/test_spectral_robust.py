@@ -1,0 +1,95 @@
+"""laplacian_eigs on damaged input: shifts escalate, results are checked and refined, failures
+name the vertices; every SHREC07 mesh as given."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import pytest
+import torch
+from conftest import load
+from test_robust import CORRUPTIONS, _corrupt
+
+import torchcotan as tc
+from torchcotan.io import MeshFileWarning, load_mesh
+from torchcotan.linalg import eigsh
+from torchcotan.linalg.cholesky import NotPositiveDefiniteError
+
+SHREC07 = Path(
+    os.environ.get(
+        "TORCHCOTAN_SHREC07", Path(__file__).resolve().parent.parent.parent / "shared/data/shrec07"
+    )
+)
+
+
+def _check(verts: torch.Tensor, simplices: torch.Tensor, k: int) -> tc.Eigenpairs:
+    pairs = tc.laplacian_eigs(verts, simplices, k=k)
+    evals, evecs = pairs
+    assert bool(torch.isfinite(evals).all()) and bool(torch.isfinite(evecs).all())
+    L = tc.cotan_laplacian(verts, simplices).to_dense()
+    M = tc.mass_matrix(verts, simplices).to_dense()
+    used = M.diagonal() > 0
+    R = (L @ evecs - (M @ evecs) * evals)[used]
+    res = float((R.abs().max(0).values / (L.abs().max() * evecs.abs().max(0).values)).max())
+    orth = float((evecs.T @ M @ evecs - torch.eye(k, dtype=evecs.dtype)).abs().max())
+    assert res <= 1e-8 and orth <= 1e-8, (res, orth, pairs.info)
+    assert pairs.info is not None
+    assert pairs.info.residual <= 1e-8 and pairs.info.orthogonality <= 1e-8
+    return pairs
+
+
+@pytest.mark.parametrize("kind", CORRUPTIONS)
+@pytest.mark.parametrize("name", ["spot.obj", "bunny.off"])
+def test_corrupted_surfaces(name: str, kind: str) -> None:
+    verts, faces = _corrupt(kind, *load(name), seed=4)
+    _check(verts, faces, 24)
+
+
+def test_needles_escalate_the_shift_and_say_so() -> None:
+    verts, faces = _corrupt("needles", *load("bunny.off"), seed=4)
+    verts = verts.clone()
+    pick = faces[::9]  # collapse more corners: cotan weights above 1e12
+    verts[pick[:, 0]] = verts[pick[:, 1]] + 1e-11 * (verts[pick[:, 0]] - verts[pick[:, 1]])
+    pairs = _check(verts, faces, 24)
+    assert pairs.info is not None
+    assert any("not positive definite" in note for note in pairs.info.notes), pairs.info
+    assert pairs.info.shift < -1e-8 * 1.0  # escalated past the first shift
+
+
+def test_a_real_failure_names_the_vertices(monkeypatch: pytest.MonkeyPatch) -> None:
+    verts, faces = load("bunny.off")
+    verts = verts.clone()
+    pick = faces[::5]
+    verts[pick[:, 0]] = verts[pick[:, 1]] + 1e-14 * (verts[pick[:, 0]] - verts[pick[:, 1]])
+    monkeypatch.setattr(eigsh, "DENSE_FALLBACK_LIMIT", 0)
+    monkeypatch.setattr(eigsh, "SHIFTS", (1e-12,))
+    with pytest.raises(NotPositiveDefiniteError, match=r"around vertices \[\d+(, \d+)*\].*robust"):
+        tc.laplacian_eigs(verts, faces, k=24)
+
+
+def test_corrupted_tets() -> None:
+    verts, tets = load("octopus-low.mesh")
+    verts = torch.cat([verts, torch.rand(3, 3, dtype=verts.dtype)])  # unreferenced
+    tiny = torch.tensor([[0.0, 0, 0], [1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]], dtype=verts.dtype)
+    V = verts.shape[0]
+    verts = torch.cat([verts, tiny + 3.0])
+    tets = torch.cat([tets, torch.tensor([[V, V + 1, V + 2, V + 3]])])  # a tiny component
+    sliver = tets[0].clone()
+    verts[sliver[0]] = (verts[sliver[1]] + verts[sliver[2]] + verts[sliver[3]]) / 3 + 1e-6
+    pairs = _check(verts, tets, 16)
+    assert (
+        int((pairs.evals.abs() < 1e-6 * float(pairs.evals.max())).sum()) == 2
+    )  # one per component
+
+
+@pytest.mark.skipif(not SHREC07.is_dir(), reason=f"SHREC 2007 data not found at {SHREC07}")
+def test_every_shrec07_mesh_as_given() -> None:
+    files = sorted(SHREC07.glob("*.off"))
+    assert len(files) >= 280
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", MeshFileWarning)
+        for path in files:
+            verts, faces = load_mesh(path)
+            _check(verts, faces, 8)
