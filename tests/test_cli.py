@@ -10,11 +10,13 @@ from pathlib import Path
 import meshio
 import numpy as np
 import pytest
+import torch
 from conftest import DATA
 
 import torchcotan
+import torchcotan as tc
 from torchcotan.cli import main
-from torchcotan.io import sample_mesh_path, save_mesh
+from torchcotan.io import load_mesh, sample_mesh_path, save_mesh
 
 
 def _obj_lines(path: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -264,3 +266,36 @@ def test_features_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     (tmp_path / "empty").mkdir()
     assert main(["features", str(tmp_path / "empty"), "--out", str(tmp_path)]) == 2
     assert "holds no mesh files" in capsys.readouterr().err
+
+
+def test_features_robust_matches_the_robust_operators(tmp_path: Path) -> None:
+    mesh = tmp_path / "fin.off"
+    verts, faces = load_mesh(DATA / "bunny.off")
+    V = verts.shape[0]
+    tip = (verts[faces[0, 0]] + verts[faces[0, 1]]) / 2 + torch.tensor(
+        [0.0, 0.0, 0.01], dtype=verts.dtype
+    )
+    verts = torch.cat([verts, tip[None]])
+    faces = torch.cat([faces, torch.tensor([[int(faces[0, 0]), int(faces[0, 1]), V]])])
+    lines = ["OFF", f"{verts.shape[0]} {faces.shape[0]} 0"]
+    lines += [" ".join(repr(float(x)) for x in v) for v in verts]
+    lines += ["3 " + " ".join(str(int(i)) for i in f) for f in faces]
+    mesh.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    argv = [
+        "features",
+        str(mesh),
+        "--out",
+        str(out),
+        "--k",
+        "12",
+        "--robust",
+        "--no-cache",
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    _, M = tc.robust_laplacian(verts, faces)
+    with np.load(out / "fin.npz") as z:
+        np.testing.assert_allclose(z["mass"], M.to_dense().diagonal().numpy(), rtol=1e-12)
+        ref = tc.compute_operators(verts, faces, k=12, robust=True)
+        np.testing.assert_allclose(z["evals"], ref.evals.numpy(), rtol=1e-9, atol=1e-9)

@@ -253,3 +253,51 @@ def test_uniform_laplacian() -> None:
     ref[edges[:, 0], edges[:, 1]] = ref[edges[:, 1], edges[:, 0]] = -1.0
     ref -= torch.diag(ref.sum(1))
     assert torch.equal(L, ref)
+
+
+def test_compute_operators_robust() -> None:
+    verts, faces = _corrupt("fins", *load("bunny.off"), seed=5)
+    ops = tc.compute_operators(verts, faces, k=16, robust=True)
+    L, M = robust_laplacian(verts, faces)
+    torch.testing.assert_close(ops.L.to_dense(), L.to_dense(), rtol=0, atol=0)
+    torch.testing.assert_close(ops.mass, M.to_dense().diagonal(), rtol=0, atol=0)
+    ref = tc.functional.spectral.pattern_eigs(
+        ops.pattern, ops.L_values, ops.pattern.diagonal_values(ops.mass), 16
+    )
+    torch.testing.assert_close(ops.evals, ref.evals)
+    # the gradient operator shares the (union) pattern and is still exact on linear fields
+    flat, tris = kuhn_mesh(2, k=4, jitter=0.3, seed=1)
+    flat3 = torch.cat([flat, torch.zeros(flat.shape[0], 1, dtype=flat.dtype)], 1)
+    rops = tc.compute_operators(flat3, tris, k=8, robust=True)
+    x = flat3 @ torch.tensor([[1.0], [2.0], [0.0]], dtype=torch.float64)
+    g = tc.functional.gradients.apply_vertex_gradient(rops.pattern, rops.grad_values, x)
+    ambient = torch.einsum(
+        "vdm,m->vd", rops.frames, torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64)
+    )
+    torch.testing.assert_close(g[..., 0], ambient)
+    # tets: the mollified cotan operators
+    tv, tets = load("octopus-low.mesh")
+    tops = tc.compute_operators(tv, tets, k=8, robust=True)
+    torch.testing.assert_close(
+        tops.L_values, tc.compute_operators(tv, tets, k=8).L_values
+    )  # no change needed
+    with pytest.raises(ValueError, match=r'robust=True uses lumped masses: kind must be "lumped"'):
+        tc.compute_operators(verts, faces, k=8, robust=True, kind="full")
+
+
+def test_quality_counts_what_the_robust_path_repairs() -> None:
+    from torchcotan.functional.robust import robust_triangulation, unmargined_simplices
+    from torchcotan.quality import mesh_report
+
+    verts, faces = _corrupt("fins", *load("bunny.off"), seed=5)
+    verts, faces = _corrupt("zero-area", verts, faces, seed=6)
+    r = mesh_report(verts, faces)
+    e = torch.cat([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]).sort(1).values
+    _, counts = torch.unique(e, dim=0, return_counts=True)
+    assert r.nonmanifold_faces == int((counts > 2).sum()) > 0
+    assert (
+        r.unmargined
+        == int(unmargined_simplices(tc.squared_edge_lengths(verts, faces), faces).sum())
+        > 0
+    )
+    assert r.robust_flips == robust_triangulation(verts, faces).flips > 0

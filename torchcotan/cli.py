@@ -91,6 +91,9 @@ def _info(path: str | None) -> int:
         )
     lines += [
         f"cotan weights   min {r.min_weight:.4g}, max {r.max_weight:.4g}, negative: {r.negative_weights} of {r.num_edges}",
+        f"robust repairs  {r.nonmanifold_faces} non-manifold {'edges' if r.n == 2 else 'facets'}, "
+        f"{r.unmargined} simplices mollified"
+        + (f", {r.robust_flips} cover edges flipped to intrinsic Delaunay" if r.n == 2 else ""),
         f"L               {L.shape[0]} x {L.shape[1]}, {L._nnz()} stored entries, positive semidefinite",
         f"eq. (1)         |grad vol - L verts| / |L verts| = {identity_err:.2e}",
         f"timing          topology {t_topology * 1e3:.1f} ms, values {t_values * 1e3:.1f} ms",
@@ -124,6 +127,7 @@ def _features(args: argparse.Namespace) -> int:
         workers=workers,
         progress=not args.quiet,
         on_result=report,
+        robust=args.robust,
     )
     failed = [r for r in results if r.error is not None]
     print(f"wrote {len(results) - len(failed)} of {len(results)} to {args.out} (summary.csv)")
@@ -181,6 +185,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     feats.add_argument("--cache", help="operator cache folder (default ~/.cache/torchcotan)")
     feats.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+    feats.add_argument(
+        "--robust",
+        action="store_true",
+        help="robust operators (mollified, intrinsic Delaunay on the tufted cover): any mesh",
+    )
     feats.add_argument("--workers", type=int, help="processes (default: one per core)")
     feats.add_argument("--quiet", action="store_true", help="no progress bar")
 

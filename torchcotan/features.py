@@ -67,9 +67,11 @@ def mesh_features(
     wks: int = 16,
     scale_invariant: bool = True,
     cache_dir: str | os.PathLike[str] | None = None,
+    robust: bool = False,
 ) -> dict[str, np.ndarray]:
-    """Eigenbasis, HKS and WKS of one mesh, as numpy arrays (keys in the module docstring)."""
-    ops = mesh_operators(verts, simplices, k, cache_dir)
+    """Eigenbasis, HKS and WKS of one mesh, as numpy arrays (keys in the module docstring);
+    ``robust`` uses the robust operators (``compute_operators(..., robust=True)``)."""
+    ops = mesh_operators(verts, simplices, k, cache_dir, robust)
     return features_from_operators(ops, verts, simplices, hks, wks, scale_invariant)
 
 
@@ -78,8 +80,9 @@ def mesh_operators(
     simplices: torch.Tensor,
     k: int = 128,
     cache_dir: str | os.PathLike[str] | None = None,
+    robust: bool = False,
 ) -> Operators:
-    """``compute_operators`` in float64.
+    """``compute_operators`` in float64 (``robust``: the robust operators, see there).
 
     Raises:
         ValueError: k not an int >= 2, or more than the vertices the simplices use (unreferenced
@@ -93,7 +96,7 @@ def mesh_operators(
             f"k = {k} is more than the {referenced} vertices the mesh's simplices use; "
             f"ask for at most {referenced} eigenpairs"
         )
-    return compute_operators(verts.double(), simplices, k=k, cache_dir=cache_dir)
+    return compute_operators(verts.double(), simplices, k=k, cache_dir=cache_dir, robust=robust)
 
 
 def features_from_operators(
@@ -178,7 +181,9 @@ def _one(
         V = int(verts.shape[0])
         report(name, "load", True)
         report(name, "operators", False)
-        ops = mesh_operators(verts, simplices, options["k"], options["cache_dir"])
+        ops = mesh_operators(
+            verts, simplices, options["k"], options["cache_dir"], options.get("robust", False)
+        )
         report(name, "operators", True)
         report(name, "features", False)
         feats = features_from_operators(
@@ -235,13 +240,14 @@ def features_to_files(
     workers: int = 1,
     progress: bool = True,
     on_result: Callable[[FeatureResult], None] | None = None,
+    robust: bool = False,
 ) -> list[FeatureResult]:
     """Write ``OUT/<stem>.npz`` for each mesh file and ``OUT/summary.csv`` (one row per file).
 
     Args:
         paths: mesh files (stems must be distinct: they name the outputs).
         out_dir: created if missing.
-        k, hks, wks, scale_invariant, cache_dir: as for ``mesh_features``.
+        k, hks, wks, scale_invariant, cache_dir, robust: as for ``mesh_features``.
         workers: processes; 1 works in this process, more spawn a pool (one torch thread each).
         progress: a tqdm bar over meshes and their stages (load, operators, features, save);
             the postfix names the mesh and the stage it is in as the stage begins.
@@ -265,6 +271,7 @@ def features_to_files(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     options: dict[str, Any] = {"k": k, "hks": hks, "wks": wks, "scale_invariant": scale_invariant}
+    options["robust"] = robust
     options["cache_dir"] = None if cache_dir is None else str(cache_dir)
     bar = tqdm(total=len(paths) * len(STAGES), disable=not progress, unit="stage")
 

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .functional.robust import robust_triangulation, unmargined_simplices
 from .simplex_mesh import SimplexMesh
 from .topology import simplex_facets, vertex_components
 
@@ -23,6 +24,9 @@ class MeshReport:
     ``nonmanifold_faces`` counts (n-1)-faces shared by more than two simplices.
     ``degenerate`` counts simplices at rounding-level relative volume (zero weight and mass in
     torchcotan); ``slivers`` those with a dihedral angle below ``SLIVER_DEGREES``.
+    What the robust operators repair: ``unmargined`` simplices lack the margin of
+    ``intrinsic_mollification`` (factor 1e-5) and are mollified; ``robust_flips`` edges of the
+    tufted cover are flipped to make it intrinsically Delaunay (triangles; 0 for other n).
     """
 
     n: int
@@ -44,6 +48,8 @@ class MeshReport:
     negative_weights: int
     min_weight: float
     max_weight: float
+    unmargined: int = 0
+    robust_flips: int = 0
 
 
 def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
@@ -107,6 +113,8 @@ def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = Non
         min_dihedral=lo,
         max_dihedral=hi,
         negative_weights=int((w < 0).sum()),
+        unmargined=int(unmargined_simplices(mesh.squared_edge_lengths(verts), mesh).sum()),
+        robust_flips=robust_triangulation(verts, mesh.simplices).flips if mesh.n == 2 else 0,
         min_weight=float(w.min()) if w.numel() else math.nan,
         max_weight=float(w.max()) if w.numel() else math.nan,
     )

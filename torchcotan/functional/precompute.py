@@ -13,21 +13,26 @@ import torch
 from torch import Tensor
 
 from .._checks import check_mass_kind
+from ..linalg.pattern import SparsityPattern
 from ..operators import Operators
 from ..simplex_mesh import SimplexMesh
 from .gradients import _frames, vertex_gradient_values
-from .spectral import laplacian_eigs
+from .robust import intrinsic_mollification, robust_laplacian
+from .spectral import laplacian_eigs, pattern_eigs
 
 _CACHE_VERSION = "torchcotan-operators-3"
 
 
-def _cache_key(verts: Tensor, simplices: Tensor, k: int, kind: str, gradients: bool) -> str:
+def _cache_key(
+    verts: Tensor, simplices: Tensor, k: int, kind: str, gradients: bool, robust: bool
+) -> str:
     h = hashlib.sha256()
     for part in (
         _CACHE_VERSION,
         str(k),
         kind,
         str(gradients),
+        str(robust),
         str(verts.dtype),
         str(tuple(verts.shape)),
         str(tuple(simplices.shape)),
@@ -46,6 +51,7 @@ def compute_operators(
     kind: str = "lumped",
     cache_dir: str | os.PathLike[str] | None = None,
     gradients: bool = True,
+    robust: bool = False,
 ) -> Operators:
     """Mass, L, the first k eigenpairs and the vertex gradient operator of a mesh, optionally
     cached on disk.
@@ -60,15 +66,25 @@ def compute_operators(
             error naming it; nothing is silently recomputed.
         gradients: also build the per-vertex gradient operator and its frames
             (``functional.gradients``; DiffusionNet's spatial gradient features need them).
+        robust: use the robust operators, which any mesh can be given (needles, zero-area and
+            duplicate faces, non-manifold edges and vertices): for triangles
+            ``robust_laplacian`` (mollification, tufted cover, intrinsic Delaunay) and its mass;
+            for other n the cotan L and lumped mass of the mollified lengths
+            (``intrinsic_mollification``). L then lives on the union of the mesh's edges and
+            the flipped ones (zeros where an edge was flipped away), so that the gradient
+            operator shares its pattern. ``kind`` must be "lumped".
 
     Returns:
         ``Operators`` on the device and with the dtype of verts (their ``simplices`` are the
         input's, as int64).
     """
     check_mass_kind(kind)
+    if robust and kind != "lumped":
+        raise ValueError(f'robust=True uses lumped masses: kind must be "lumped", got {kind!r}')
     path = None
     if cache_dir is not None:
-        path = Path(cache_dir) / f"{_cache_key(verts, simplices, k, kind, gradients)}.pt"
+        key = _cache_key(verts, simplices, k, kind, gradients, robust)
+        path = Path(cache_dir) / f"{key}.pt"
         if path.is_file():
             try:
                 state = torch.load(path, weights_only=True)
@@ -81,14 +97,23 @@ def compute_operators(
             return ops.to(device=verts.device)
     with torch.no_grad():
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
-        L_values, mass = mesh.operator_values(verts)
-        evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)
+        if robust:
+            pattern, L_values, mass = _robust_operators(verts, mesh)
+            work = L_values.to(torch.float64)
+            pairs = pattern_eigs(pattern, work, pattern.diagonal_values(mass.to(torch.float64)), k)
+            evals, evecs = pairs.evals.to(verts.dtype), pairs.evecs.to(verts.dtype)
+        else:
+            pattern = mesh.pattern
+            L_values, mass = mesh.operator_values(verts)
+            evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)
         grad = frames = None
         if gradients:
             frames = _frames(verts.detach().to(torch.float64), mesh)
             grad = vertex_gradient_values(verts, mesh, frames=frames)
+            if pattern is not mesh.pattern:
+                grad = torch.stack([mesh.pattern.transfer(g, pattern) for g in grad])
             frames = frames.to(verts.dtype)
-    ops = Operators(mass, L_values, mesh.pattern, evals, evecs, grad, frames, mesh.simplices)
+    ops = Operators(mass, L_values, pattern, evals, evecs, grad, frames, mesh.simplices)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pt")
@@ -100,3 +125,28 @@ def compute_operators(
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return ops
+
+
+def _robust_operators(verts: Tensor, mesh: SimplexMesh) -> tuple[SparsityPattern, Tensor, Tensor]:
+    """(pattern, L values on it, lumped masses) of the robust operators (see
+    ``compute_operators``); the pattern holds the mesh's edges and the robust L's."""
+    if mesh.n == 2:
+        L, M = robust_laplacian(verts, mesh.simplices)
+        L = L.coalesce()
+        idx, vals = L.indices(), L.values()
+        upper = idx[0] < idx[1]
+        pattern = mesh.pattern.union(idx[:, upper].T)
+        up, lo = pattern.edge_positions(idx[:, upper].T)
+        values = vals.new_zeros(pattern.nnz).index_copy(0, up, vals[upper])
+        values = values.index_copy(0, lo, vals[upper])
+        diag = idx[0] == idx[1]
+        values = values.index_copy(0, pattern.diag_pos[idx[0][diag]], vals[diag])
+        return pattern, values, M.coalesce().values()
+    sq = intrinsic_mollification(mesh.squared_edge_lengths(verts), mesh)
+    L_values = mesh.pattern.laplacian_values(mesh.cotan_weights_intrinsic(sq)[None])[0]
+    vol = mesh.simplex_volumes_intrinsic(sq)
+    k = mesh.n + 1
+    mass = vol.new_zeros(mesh.num_verts).index_add(
+        0, mesh.simplices.reshape(-1), (vol / k).repeat_interleave(k)
+    )
+    return mesh.pattern, L_values, mass

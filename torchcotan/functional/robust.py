@@ -60,24 +60,39 @@ def intrinsic_mollification(
     sq, batched = check_sq_lengths(sq_lengths, mesh.num_simplices, mesh.n)
     if sq.shape[1] == 0 or factor == 0:
         return sq_lengths
-    lengths = _safe_sqrt(sq)
-    mean = _mean_edge(lengths, mesh)  # (B,)
-    delta = factor * mean
-    n = mesh.n
-    if n == 2:
-        l01, l12, l02 = lengths[..., 0], lengths[..., 2], lengths[..., 1]
-        worst = torch.stack([l01 - l12 - l02, l12 - l01 - l02, l02 - l01 - l12], -1).amax(
-            (-1, -2)
-        )  # (B,)
-        eps = (worst + delta).clamp_min(0.0)
+    deficit, lengths = _deficits(sq, mesh, factor)  # (B, S): > 0 where the margin is missing
+    eps = deficit.amax(-1).clamp_min(0.0)  # (B,)
+    if mesh.n == 2:
         # exactly the input where no change is needed (squaring a square root rounds)
         out = torch.where(eps[:, None, None] > 0, (lengths + eps[:, None, None]) ** 2, sq)
     else:
-        lam = _smallest_gram_eigenvalues(sq, n)  # (B, S)
-        c = 2.0 if n == 1 else 1.0
-        eps = (2.0 / c * (delta[:, None] ** 2 - lam).amax(-1)).clamp_min(0.0)
         out = sq + eps[:, None, None]
     return out if batched else out[0]
+
+
+def _deficits(sq: Tensor, mesh: SimplexMesh, factor: float) -> tuple[Tensor, Tensor]:
+    """(B, S) the change each simplex needs (its part of the mollification's eps; <= 0 where
+    the margin is there), and the lengths (B, S, P)."""
+    lengths = _safe_sqrt(sq)
+    delta = factor * _mean_edge(lengths, mesh)  # (B,)
+    if mesh.n == 2:
+        l01, l12, l02 = lengths[..., 0], lengths[..., 2], lengths[..., 1]
+        worst = torch.stack([l01 - l12 - l02, l12 - l01 - l02, l02 - l01 - l12], -1).amax(-1)
+        return worst + delta[:, None], lengths
+    c = 2.0 if mesh.n == 1 else 1.0
+    return 2.0 / c * (delta[:, None] ** 2 - _smallest_gram_eigenvalues(sq, mesh.n)), lengths
+
+
+def unmargined_simplices(
+    sq_lengths: Tensor, simplices: Tensor | SimplexMesh, factor: float = 1e-5
+) -> Tensor:
+    """(S,) bool: the simplices without the margin ``intrinsic_mollification`` gives (those
+    that make its eps positive)."""
+    mesh = simplices if isinstance(simplices, SimplexMesh) else SimplexMesh(simplices)
+    sq, _ = check_sq_lengths(sq_lengths, mesh.num_simplices, mesh.n)
+    if sq.shape[1] == 0:
+        return torch.zeros(0, dtype=torch.bool, device=sq.device)
+    return (_deficits(sq, mesh, factor)[0] > 0)[0]
 
 
 def _safe_sqrt(x: Tensor) -> Tensor:

@@ -31,6 +31,11 @@ class Eigenpairs(_Pairs):
 
     info: SolveInfo | None = None
 
+    def __new__(cls, evals: Tensor, evecs: Tensor, info: SolveInfo | None = None) -> Eigenpairs:
+        pairs = super().__new__(cls, evals, evecs)
+        pairs.info = info
+        return pairs
+
     def __repr__(self) -> str:
         info = (
             ""
@@ -146,10 +151,21 @@ def laplacian_eigs(
     work = verts if verts.dtype == torch.float64 else verts.to(torch.float64)
     L, mass = mesh.operator_values(work, kind)
     M = mass if kind == "full" else mesh.pattern.diagonal_values(mass)
-    diag = mesh.pattern.diagonal(L.detach())
+    pairs = pattern_eigs(mesh.pattern, L, M, k, degenerate_gap)
+    return Eigenpairs(pairs.evals.to(verts.dtype), pairs.evecs.to(verts.dtype), info=pairs.info)
+
+
+def pattern_eigs(
+    pattern: SparsityPattern, L: Tensor, M: Tensor, k: int, degenerate_gap: float = 1e-9
+) -> Eigenpairs:
+    """``laplacian_eigs`` for any L and M given by their values (nnz,) on a pattern (the robust
+    operators, for instance), float64; differentiable w.r.t. both (see ``laplacian_eigs``)."""
+    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= pattern.num_verts:
+        raise ValueError(f"k must be an int in [1, {pattern.num_verts}], got {k!r}")
+    diag = pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
-    evals, evecs = _Eigs.apply(L, M, mesh.pattern, k, degenerate_gap * max(scale, 1e-300))
-    pairs = Eigenpairs(evals.to(verts.dtype), evecs.to(verts.dtype))
+    evals, evecs = _Eigs.apply(L, M, pattern, k, degenerate_gap * max(scale, 1e-300))
+    pairs = Eigenpairs(evals, evecs)
     pairs.info = _last_info[0]
     return pairs
 

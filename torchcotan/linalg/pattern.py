@@ -153,6 +153,38 @@ class SparsityPattern:
             raise ValueError(f"X must have shape ({self.num_verts}, C), got {tuple(X.shape)}")
         return _PatternMatmul.apply(values, X, self)
 
+    def edge_positions(self, edges: Tensor) -> tuple[Tensor, Tensor]:
+        """The positions (upper, lower) among the nnz values of the entries (lo, hi) and
+        (hi, lo) of every given edge (E', 2), ``lo < hi``, all of which must be in the pattern."""
+        V = self.num_verts
+        keys = self.edges[:, 0] * V + self.edges[:, 1]  # sorted: the edges are lexicographic
+        wanted = edges[:, 0].to(keys) * V + edges[:, 1].to(keys)
+        idx = torch.searchsorted(keys, wanted)
+        found = idx < keys.numel()
+        if not bool(found.all()) or not bool(
+            (keys[idx.clamp_max(keys.numel() - 1)] == wanted).all()
+        ):
+            raise ValueError("edge_positions: some edges are not in the pattern")
+        return self.upper_pos[idx], self.lower_pos[idx]
+
+    def union(self, edges: Tensor) -> SparsityPattern:
+        """The pattern of both this pattern's edges and the given ones (E', 2), ``lo < hi``."""
+        both = torch.cat([self.edges, edges.to(self.edges)])
+        V = self.num_verts
+        keys = torch.unique(both[:, 0] * V + both[:, 1])
+        merged = torch.stack([keys // V, keys % V], 1)
+        return SparsityPattern.from_edges(merged, V, device=self.device)
+
+    def transfer(self, values: Tensor, target: SparsityPattern) -> Tensor:
+        """Values (nnz,) of a matrix on this pattern, moved onto ``target`` (a pattern holding
+        all of this one's entries, e.g. a ``union``); zeros elsewhere. Differentiable."""
+        up, lo = target.edge_positions(self.edges)
+        out = values.new_zeros(target.nnz)
+        out = out.index_copy(0, up, values[self.upper_pos]).index_copy(
+            0, lo, values[self.lower_pos]
+        )
+        return out.index_copy(0, target.diag_pos, values[self.diag_pos])
+
     @property
     def transpose_positions(self) -> Tensor:
         """(nnz,) int64: ``values[transpose_positions]`` are the values of the transposed matrix."""
