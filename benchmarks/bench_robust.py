@@ -77,8 +77,8 @@ def main() -> None:
     for name, v, f in _meshes(args.quick):
         vn, fn = v.numpy(), f.numpy()
         tc.robust_laplacian(v, f)  # compile the kernels outside the timing
-        t_ref, (R, M) = _best(lambda vn=vn, fn=fn: robust_laplacian.mesh_laplacian(vn, fn))  # type: ignore[misc]
-        t_ours, (L, Mt) = _best(lambda v=v, f=f: tc.robust_laplacian(v, f))  # type: ignore[misc]
+        t_ref, (R, _) = _best(lambda vn=vn, fn=fn: robust_laplacian.mesh_laplacian(vn, fn))  # type: ignore[misc]
+        t_ours, (L, _) = _best(lambda v=v, f=f: tc.robust_laplacian(v, f))  # type: ignore[misc]
         Lc = L.coalesce()
         rows, cols = Lc.indices().numpy()
         R = R.tocsr()
