@@ -363,7 +363,9 @@ class _KrylovSchur:
         a, m = self.nlock, self.m
         ma = m - a
         top = min(top, ma)
-        theta, S = scipy.linalg.eigh(self.T[a:m, a:m], subset_by_index=(ma - top, ma - 1))
+        # all pairs by divide and conquer: about twice as fast as the subset driver here
+        theta, S = scipy.linalg.eigh(self.T[a:m, a:m], driver="evd")
+        theta, S = theta[ma - top :], S[:, ma - top :]
         theta, S = theta[::-1], S[:, ::-1]
         res = np.linalg.norm(self.B[:, self.lo : m] @ S[self.lo - a :], axis=0)
         return theta, S, res
@@ -551,7 +553,7 @@ def _rayleigh_ritz(
     if scale is not None:
         X /= scale[:, None]
     H = X.T @ np.asarray(L @ X)
-    evals, U = scipy.linalg.eigh(0.5 * (H + H.T))
+    evals, U = scipy.linalg.eigh(0.5 * (H + H.T), driver="evd")
     return evals, X @ U
 
 
