@@ -92,3 +92,37 @@ def test_backend_switch_is_scoped_and_checked() -> None:
     with tc.use_backend("auto"):
         L = tc.cotan_laplacian(verts.to(torch.bfloat16), faces)
     assert L.dtype == torch.bfloat16
+
+
+@pytest.mark.parametrize(
+    ("name", "n", "m"), [("spot.obj", 2, 3), ("octopus-low.mesh", 3, 3), ("", 2, 4)]
+)
+def test_parallel_kernels_and_serial_twins_agree_exactly(
+    name: str, n: int, m: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # small inputs run the serial twins; forcing the parallel kernels (2 threads) must give the
+    # same bits: both walk the same partition into slabs, summed in the same order
+    if name:
+        verts, simplices = load(name)
+    else:
+        verts, simplices = random_simplices(n, m, num=40, seed=3, dtype=torch.float64)
+
+    def run() -> list[torch.Tensor]:
+        out = _everything(verts, simplices)
+        sq = tc.squared_edge_lengths(verts, simplices).requires_grad_(True)
+        _, w = tc.cotan_weights_intrinsic(sq, simplices)
+        (g,) = torch.autograd.grad((w * w).sum(), sq)
+        return [*out, w.detach(), g]
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with tc.use_backend("numba"):
+            serial = run()
+            monkeypatch.setattr(numba_cpu, "PARALLEL_WORK", 0)
+            parallel = run()
+    finally:
+        torch.set_num_threads(before)
+    for a, b in zip(serial, parallel, strict=True):
+        assert torch.equal(a, b)
+    assert numba_cpu.serial_twin(nbk.volumes_forward) is numba_cpu.serial_twin(nbk.volumes_forward)

@@ -171,13 +171,20 @@ import sys
 import torch
 torch.set_num_threads({threads})
 import numba
+from threadpoolctl import threadpool_info
 import torchcotan as tc
 from torchcotan.meshes import kuhn_grid
+
+blas = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 def check(what):
     got = torch.get_num_threads()
     if got != {threads}:
         print(f"{{what}} changed torch's threads from {threads} to {{got}}")
+        sys.exit(1)
+    now = [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
+    if now[: len(blas)] != blas:
+        print(f"{{what}} changed BLAS threads from {{blas}} to {{now}}")
         sys.exit(1)
 
 verts, tris = kuhn_grid(2, 40, jitter=0.2)
@@ -190,6 +197,8 @@ tc.dirichlet_energy(v, tets, v).backward(); check("dirichlet_energy backward")
 tc.simplex_volumes(v, tets).sum().backward(); check("simplex_volumes backward")
 tc.laplacian_smoothing(verts, mesh, "implicit"); check("laplacian_smoothing")
 ops = tc.compute_operators(verts, tris, k=16); check("compute_operators")
+tc.laplacian_eigs(tets_v, tets, k=8); check("laplacian_eigs")
+tc.robust_laplacian(verts, tris); check("robust_laplacian")
 tc.nn.LearnedDiffusion(3)(torch.randn(verts.shape[0], 3, dtype=torch.float64), ops.to(dtype=torch.float64)); check("diffusion")
 print("numba", numba.get_num_threads())
 """

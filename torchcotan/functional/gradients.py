@@ -146,22 +146,17 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
         t = E[:, 0]
         summed = x.new_zeros((V, m)).index_add(0, flat, t.repeat_interleave(k, 0))
         length = vol.new_zeros(V).index_add(0, flat, vol.repeat_interleave(k))
-        axis = _principal(E, vol, flat, V, 1)[:, 0]
         ok = summed.norm(dim=1) > 1e-3 * length
-        frame = torch.where(
-            ok[:, None], summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300), axis
-        )
-        frame = frame[:, None, :]
+        frame = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        frame = _principal_where(~ok, frame, E, vol, s, 1)[:, None, :]
     elif n == 2 and m == 3:
         normal = torch.linalg.cross(E[:, 0], E[:, 1])  # |.| = 2 area
         summed = x.new_zeros((V, 3)).index_add(0, flat, normal.repeat_interleave(k, 0))
         total = x.new_zeros(V).index_add(0, flat, normal.norm(dim=1).repeat_interleave(k))
         unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        axis = _principal(unit[:, None, :], vol, flat, V, 1)[:, 0]
         ok = summed.norm(dim=1) > 1e-3 * total
-        N = torch.where(
-            ok[:, None], summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300), axis
-        )
+        N = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        N = _principal_where(~ok, N, unit[:, None, :], vol, s, 1)
         ex = torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
         ey = torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
         ref = torch.where((N * ex).sum(1, keepdim=True).abs() < 0.9, ex, ey)
@@ -173,6 +168,24 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     used = torch.zeros(V, dtype=torch.bool, device=dev)
     used[flat] = True
     return torch.where(used[:, None, None], frame, default)
+
+
+def _principal_where(
+    bad: Tensor, axes: Tensor, E: Tensor, vol: Tensor, simplices: Tensor, d: int
+) -> Tensor:
+    """``axes`` (V, m) with the rows where ``bad`` replaced by the principal axis (d = 1) of the
+    simplices around those vertices only (the fallback is rare: most meshes have no such
+    vertex, and a batched eigh over all of them cost more than the rest of the frames)."""
+    if not bool(bad.any()):
+        return axes
+    V = axes.shape[0]
+    hit = bad[simplices].any(dim=1)  # the simplices touching a vertex that needs the fallback
+    if not bool(hit.any()):  # only unreferenced vertices (they get the default frame)
+        return axes
+    sub = simplices[hit]
+    flat = sub.reshape(-1)
+    axis = _principal(E[hit], vol[hit], flat, V, d)[:, 0]
+    return torch.where(bad[:, None], axis, axes)
 
 
 def _principal(

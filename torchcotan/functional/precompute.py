@@ -3,10 +3,12 @@ an optional content-hash disk cache."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import pickle
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import torch
@@ -21,6 +23,28 @@ from .robust import intrinsic_mollification, robust_laplacian
 from .spectral import laplacian_eigs, pattern_eigs
 
 _CACHE_VERSION = "torchcotan-operators-3"
+SMALL_MESH = 50_000  # simplices below which compute_operators runs torch on one thread
+
+
+@contextlib.contextmanager
+def _one_thread_below(work: int) -> Iterator[None]:
+    """torch on one thread while ``work < SMALL_MESH``, restored after.
+
+    The torch work of a small mesh is many ops on tensors of a few thousand rows: big enough
+    for torch to split over its threads, too small to gain from it. On a machine running other
+    work, a split whose second thread waits for a core cost 5-10x the one-thread time (the
+    gradient operator of a 1500-vertex mesh: 110 ms against 12 ms with two threads on two busy
+    cores). Large meshes keep the caller's setting.
+    """
+    before = torch.get_num_threads()
+    if work >= SMALL_MESH or before == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def _cache_key(
@@ -95,7 +119,7 @@ def compute_operators(
                     "it is damaged or was written by another version of torchcotan"
                 ) from None
             return ops.to(device=verts.device)
-    with torch.no_grad():
+    with torch.no_grad(), _one_thread_below(int(simplices.shape[0])):
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
         if robust:
             pattern, L_values, mass = _robust_operators(verts, mesh)
@@ -105,7 +129,11 @@ def compute_operators(
         else:
             pattern = mesh.pattern
             L_values, mass = mesh.operator_values(verts)
-            evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)
+            if verts.dtype == torch.float64 and kind == "lumped":  # already what the solve takes
+                diag = pattern.diagonal_values(mass)
+                evals, evecs = pattern_eigs(pattern, L_values, diag, k)[:2]
+            else:
+                evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)[:2]
         grad = frames = None
         if gradients:
             frames = _frames(verts.detach().to(torch.float64), mesh)

@@ -9,12 +9,21 @@ Threads: numba's OpenMP pool shares libgomp with torch, and a parallel launch se
 thread count of the launching thread. Every launch therefore runs with as many numba threads as
 ``torch.get_num_threads()`` (at most ``NUMBA_NUM_THREADS``) and leaves torch's setting as it was:
 ``torch.set_num_threads`` is the one knob for both.
+
+Serial twins: every parallel kernel also exists compiled without ``parallel`` (``serial_twin``,
+from the same source), which small inputs (below ``PARALLEL_WORK`` items) and one-thread settings
+run instead. On the meshes of real datasets the parallel launch costs more than it saves, and a
+parallel kernel takes 1.5-6 s to compile against well under a second for its twin: a fresh
+environment's first call on a small mesh compiles only the twins (all are cached on disk by
+numba after that), and a parallel kernel is compiled the first time a large input needs it.
 """
 
 from __future__ import annotations
 
 import contextlib
+import types
 from collections.abc import Iterator
+from typing import Any
 
 import numba
 import numpy as np
@@ -34,6 +43,36 @@ _state = {"started": False}
 # (n, m) -> unrolled kernel; other shapes take the generic loops.
 _EDGE_WEIGHTS = {(2, 3): nbk.edge_weights_forward_tri3, (3, 3): nbk.edge_weights_forward_tet3}
 _VOLUMES = {(2, 3): nbk.volumes_forward_tri3, (3, 3): nbk.volumes_forward_tet3}
+
+
+PARALLEL_WORK = 1 << 16  # items (simplices, rows) from which a parallel kernel is launched
+_TWINS: dict[Any, Any] = {}
+
+
+def serial_twin(kernel: Any) -> Any:
+    """The kernel (a numba dispatcher) compiled from the same source without ``parallel``
+    (``prange`` is then ``range``), made once and cached on disk under its own name."""
+    twin = _TWINS.get(kernel)
+    if twin is None:
+        f = kernel.py_func
+        g = types.FunctionType(
+            f.__code__, f.__globals__, f.__name__ + "_serial", f.__defaults__, f.__closure__
+        )
+        g.__qualname__ = f.__qualname__ + "_serial"  # numba's cache files are named after it
+        g.__module__ = f.__module__
+        g.__doc__ = f.__doc__
+        drop = ("parallel", "nopython")  # njit sets nopython itself (and warns when given it)
+        options = {k: v for k, v in kernel.targetoptions.items() if k not in drop}
+        twin = _TWINS[kernel] = numba.njit(cache=True, **options)(g)
+    return twin
+
+
+def _pick(kernel: Any, work: int) -> Any:
+    """The parallel kernel for large work on more than one thread, else its serial twin (call
+    inside ``_threads``)."""
+    if work >= PARALLEL_WORK and numba.get_num_threads() > 1:
+        return kernel
+    return serial_twin(kernel)
 
 
 def supports(t: Tensor) -> bool:
@@ -84,7 +123,7 @@ def edge_weights(
     kernel = _EDGE_WEIGHTS.get((s.shape[1] - 1, v.shape[2]), nbk.edge_weights_forward)
     with _threads():
         partial = np.zeros((_num_parts(s.shape[0]), v.shape[0], num_edges + 1), dtype=v.dtype)
-        kernel(v, s, _np(pair_edge), pa, pb, tol, partial)
+        _pick(kernel, v.shape[0] * s.shape[0])(v, s, _np(pair_edge), pa, pb, tol, partial)
     return torch.from_numpy(_sum_slabs(partial)[:, :num_edges])
 
 
@@ -98,7 +137,8 @@ def edge_weights_backward(
     wb[:, :-1] = _np(wbar)
     with _threads():
         partial = np.zeros((_num_parts(s.shape[0]), B, V, m), dtype=v.dtype)
-        nbk.edge_weights_backward(v, s, _np(pair_edge), pa, pb, tol, wb, partial)
+        kernel = _pick(nbk.edge_weights_backward, B * s.shape[0])
+        kernel(v, s, _np(pair_edge), pa, pb, tol, wb, partial)
     return torch.from_numpy(_sum_slabs(partial))
 
 
@@ -107,7 +147,7 @@ def volumes(verts: Tensor, simplices: Tensor, tol: float) -> Tensor:
     vol = np.empty((v.shape[0], s.shape[0]), dtype=v.dtype)
     kernel = _VOLUMES.get((s.shape[1] - 1, v.shape[2]), nbk.volumes_forward)
     with _threads():
-        kernel(v, s, tol, vol)
+        _pick(kernel, v.shape[0] * s.shape[0])(v, s, tol, vol)
     return torch.from_numpy(vol)
 
 
@@ -117,7 +157,8 @@ def volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar: Tenso
     pa, pb = _pairs(s.shape[1] - 1)
     with _threads():
         partial = np.zeros((_num_parts(s.shape[0]), B, V, m), dtype=v.dtype)
-        nbk.volumes_backward(v, s, pa, pb, tol, _np(volbar.to(verts.dtype)), partial)
+        kernel = _pick(nbk.volumes_backward, B * s.shape[0])
+        kernel(v, s, pa, pb, tol, _np(volbar.to(verts.dtype)), partial)
     return torch.from_numpy(_sum_slabs(partial))
 
 
@@ -129,7 +170,8 @@ def intrinsic(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     vol = np.empty(s.shape[:2], dtype=s.dtype)
     status = np.empty(s.shape[:2], dtype=np.int8)
     with _threads():
-        nbk.intrinsic_forward(s, pa, pb, pidx, tol, w, vol, status)
+        kernel = _pick(nbk.intrinsic_forward, s.shape[0] * s.shape[1])
+        kernel(s, pa, pb, pidx, tol, w, vol, status)
     return torch.from_numpy(w), torch.from_numpy(vol), torch.from_numpy(status)
 
 
@@ -139,14 +181,16 @@ def intrinsic_backward(sq: Tensor, n: int, tol: float, wbar: Tensor) -> Tensor:
     pidx = np.asarray(pair_index_table(n), dtype=np.int64)
     out = np.empty(s.shape, dtype=s.dtype)
     with _threads():
-        nbk.intrinsic_backward(s, pa, pb, pidx, tol, _np(wbar.to(sq.dtype)), out)
+        kernel = _pick(nbk.intrinsic_backward, s.shape[0] * s.shape[1])
+        kernel(s, pa, pb, pidx, tol, _np(wbar.to(sq.dtype)), out)
     return torch.from_numpy(out)
 
 
 def unique_edges(simplices: Tensor, num_verts: int) -> tuple[Tensor, Tensor, Tensor]:
     pa, pb = _pairs(simplices.shape[1] - 1)
     with _threads():
-        edges, pair_edge, edge_ptr = nbs.build_edges(
+        kernel = _pick(nbs.build_edges, num_verts)
+        edges, pair_edge, edge_ptr = kernel(
             _np(simplices), pa, pb, num_verts, numba.get_num_threads()
         )
     return torch.from_numpy(edges), torch.from_numpy(pair_edge), torch.from_numpy(edge_ptr)
@@ -170,7 +214,7 @@ def assemble(
     out = np.empty((B, layout.cols.shape[0]), dtype=_np(off).dtype)
     d = _np(diag) if diag is not None else np.zeros((1, 1), dtype=out.dtype)
     with _threads():
-        nbs.assemble_rows(
+        _pick(nbs.assemble_rows, B * (layout.row_ptr.shape[0] - 1))(
             _np(off),
             d,
             sign,
@@ -189,5 +233,6 @@ def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
     x = _np(X.to(values.dtype))
     y = np.empty(x.shape, dtype=vals.dtype)
     with _threads():
-        nbs.csr_matmul(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
+        kernel = _pick(nbs.csr_matmul, vals.shape[0] * max(1, x.shape[1]) // 16)
+        kernel(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
     return torch.from_numpy(y)

@@ -59,6 +59,7 @@ gives the same output.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from typing import Any
@@ -67,6 +68,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 from scipy.linalg.blas import dgemm, dtrsm
+from scipy.linalg.lapack import dpotrf, dsyevd
 
 Solve = Callable[[np.ndarray], np.ndarray]
 """``solve(B) -> K^{-1} B`` for B a C-contiguous float64 array (n, r); returns (n, r)."""
@@ -84,13 +86,51 @@ def single_threaded_blas() -> AbstractContextManager[Any]:
 
     The solver's dense work is many products of tall, thin blocks and small LAPACK calls: one
     thread loses little on an idle machine, and on a shared one OpenBLAS's threads waiting for
-    each other made it several times slower. The limit is process-wide while it lasts.
+    each other made it several times slower. The limit is process-wide while it lasts. The
+    libraries are looked up once per process (a lookup reads the process's memory map: about
+    3 ms, more than a whole small solve), and nothing is changed where BLAS already runs on one
+    thread.
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - threadpoolctl is optional
+    controller = _blas_controller()
+    if controller is None:
         return nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
+    if all(lib.get("num_threads", 1) == 1 for lib in controller.info()):
+        return nullcontext()
+    return controller.limit(limits=1)
+
+
+_CONTROLLERS: dict[int, Any] = {}
+
+
+def _blas_controller() -> Any:
+    """threadpoolctl's controller of the BLAS libraries loaded in this process (None without
+    threadpoolctl), made once per process id (a forked child looks them up again)."""
+    pid = os.getpid()
+    if pid not in _CONTROLLERS:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+            _CONTROLLERS[pid] = None
+        else:
+            _CONTROLLERS[pid] = ThreadpoolController().select(user_api="blas")
+    return _CONTROLLERS[pid]
+
+
+def _eigh(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All eigenpairs of the symmetric A (lower triangle read), ascending: LAPACK's divide and
+    conquer ``dsyevd`` called directly (scipy's ``eigh`` wrapper costs more than the solve on
+    the small matrices here); scipy's ``eigh`` where it reports a failure."""
+    w, v, info = dsyevd(A, compute_v=1, lower=1)
+    if info != 0:
+        return scipy.linalg.eigh(A)
+    return w, v
+
+
+def _cholesky(A: np.ndarray) -> np.ndarray | None:
+    """The upper Cholesky factor R (``A = R^T R``) of the symmetric A, or None where A is not
+    positive definite (LAPACK ``dpotrf``)."""
+    R, info = dpotrf(A, lower=0, clean=1)
+    return None if info != 0 else R
 
 
 class NotConvergedError(Exception):
@@ -142,7 +182,7 @@ def _svqb(X: np.ndarray, ref: np.ndarray, mass: _Mass) -> tuple[np.ndarray, np.n
     """
     G = X.T @ mass.apply(X)
     d = 1.0 / np.maximum(ref, np.finfo(float).tiny)
-    ev, U = scipy.linalg.eigh(G * d[:, None] * d[None, :])
+    ev, U = _eigh(G * d[:, None] * d[None, :])
     keep = ev > _DROP**2
     ev, U = ev[keep], U[:, keep]
     s = np.sqrt(ev)
@@ -330,11 +370,8 @@ class _KrylovSchur:
             E += _project_out(new, V[:, :g0], mass)
         grp = V[:, g0 : g0 + sb + b]
         G = grp.T @ mass.apply(grp)
-        try:
-            N = scipy.linalg.cholesky(0.5 * (G + G.T), lower=False)
-        except np.linalg.LinAlgError:
-            return None
-        if float(np.diagonal(N).min()) < 0.5:
+        N = _cholesky(0.5 * (G + G.T))
+        if N is None or float(np.diagonal(N).min()) < 0.5:
             return None
         dtrsm(alpha=1.0, a=N, b=grp, side=1, lower=0, overwrite_b=True)  # grp := grp N^{-1}
         # T's new rows: A Q''_s = V_o (...) + Q'' (N H - corr) N_s^{-1}
@@ -364,7 +401,7 @@ class _KrylovSchur:
         ma = m - a
         top = min(top, ma)
         # all pairs by divide and conquer: about twice as fast as the subset driver here
-        theta, S = scipy.linalg.eigh(self.T[a:m, a:m], driver="evd")
+        theta, S = _eigh(self.T[a:m, a:m])
         theta, S = theta[ma - top :], S[:, ma - top :]
         theta, S = theta[::-1], S[:, ::-1]
         res = np.linalg.norm(self.B[:, self.lo : m] @ S[self.lo - a :], axis=0)
@@ -539,7 +576,9 @@ def _block_eigsh(
     X[:, locked.size :] = ks.purify(theta[active], S[:, active])
     # purification moved the vectors by about tol: M-orthonormalise (Cholesky QR) before the
     # Rayleigh-Ritz step with L
-    R = scipy.linalg.cholesky(X.T @ mass.apply(X), lower=False)
+    R = _cholesky(X.T @ mass.apply(X))
+    if R is None:
+        raise NotConvergedError("the converged Ritz vectors are numerically dependent")
     dtrsm(alpha=1.0, a=R, b=X, side=1, lower=0, overwrite_b=True)
     return _rayleigh_ritz(L, X, scale)
 
@@ -553,7 +592,7 @@ def _rayleigh_ritz(
     if scale is not None:
         X /= scale[:, None]
     H = X.T @ np.asarray(L @ X)
-    evals, U = scipy.linalg.eigh(0.5 * (H + H.T), driver="evd")
+    evals, U = _eigh(0.5 * (H + H.T))
     return evals, X @ U
 
 

@@ -49,6 +49,7 @@ class CholeskyFactor:
         if values.dtype not in solver_type:
             raise TypeError(f"sparse solves take float32 or float64 values, got {values.dtype}")
         self.values = values.detach().clone()
+        self._np_dtype = np.float64 if values.dtype == torch.float64 else np.float32
         self.num_rows = int(row_ptr.shape[0] - 1)
         try:
             self._solver = solver_type[values.dtype](
@@ -100,7 +101,7 @@ class CholeskyFactor:
 
     def solve_numpy(self, b: np.ndarray) -> np.ndarray:
         """A^{-1} b for a numpy array (n,) or (n, r) of the factor's dtype."""
-        b = np.ascontiguousarray(b, dtype=self.values.cpu().numpy().dtype)
+        b = np.ascontiguousarray(b, dtype=self._np_dtype)
         x = np.empty_like(b)
         if b.size:
             self._solver.solve(b, x)
