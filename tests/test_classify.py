@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import itertools
 import os
 import re
 import shutil
@@ -25,6 +26,8 @@ import trimesh
 import torchcotan as tc
 from torchcotan.examples import classify
 from torchcotan.examples.classify import Config, Entry, main, read_labels, split_per_category
+from torchcotan.io import save_mesh
+from torchcotan.meshes import kuhn_grid
 
 SHREC07 = Path(
     os.environ.get(
@@ -403,3 +406,78 @@ def test_cli_on_shrec07_subset(tmp_path: Path, capsys: pytest.CaptureFixture[str
     text = capsys.readouterr().out
     assert "evaluated on 8 meshes not used for training" in text
     assert _accuracy(text) >= 0.6, text  # chance is 0.25
+
+
+# ----------------------------------------------------------------------------- tetrahedral volumes
+BOXES = {"cube": (1.0, 1.0, 1.0), "slab": (1.0, 1.0, 0.3), "rod": (1.0, 0.3, 0.3)}
+
+
+def _moved(verts: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    return rng.uniform(0.5, 20.0) * verts @ torch.tensor(q) + torch.tensor(rng.normal(size=3))
+
+
+@pytest.fixture(scope="module")
+def boxes(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """3 kinds of box x 6 tetrahedral volumes (Medit .mesh, jittered Kuhn grids), labels.csv."""
+    root = tmp_path_factory.mktemp("boxes")
+    rng = np.random.default_rng(0)
+    rows = []
+    for kind, size in BOXES.items():
+        for i in range(6):
+            verts, tets = kuhn_grid(3, 4, jitter=0.2, seed=int(rng.integers(1 << 30)))
+            verts = verts * torch.tensor(size) * torch.tensor(rng.uniform(0.9, 1.1, size=3))
+            name = f"{kind}_{i}.mesh"
+            save_mesh(root / name, _moved(verts, rng), tets)
+            rows.append((name, kind))
+    _write_labels(root / "labels.csv", rows, ("file", "category"))
+    return root
+
+
+def test_cli_train_evaluate_on_tet_volumes(boxes: Path, tmp_path: Path) -> None:
+    model = tmp_path / "model.pt"
+    cache = ["--cache", str(tmp_path / "cache")]
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["train", str(boxes), "--out", str(model), *cache, *QUICK]) == 0
+        assert main(["evaluate", str(boxes), "--model", str(model), *cache, "--no-progress"]) == 0
+    text = buf.getvalue()
+    assert "18 meshes in 3 categories" in text and "12 to train on, 6 held out" in text
+    assert "skipped" not in text and "not evaluated" not in text
+    assert _accuracy(text) >= 0.8, text  # chance is 1/3
+
+
+def test_volume_features_are_rigid_motion_and_scale_invariant(tmp_path: Path) -> None:
+    verts, tets = kuhn_grid(3, 4, jitter=0.2)
+    verts = verts * torch.tensor([1.0, 0.7, 0.4])
+    save_mesh(tmp_path / "a.mesh", verts, tets)
+    save_mesh(tmp_path / "b.mesh", _moved(verts, np.random.default_rng(3)), tets)
+    config = Config(k=16, hks=8)
+    a, ops = classify.mesh_features(tmp_path / "a.mesh", config)
+    b, _ = classify.mesh_features(tmp_path / "b.mesh", config)
+    assert a.shape == (verts.shape[0], 8 + 2)
+    torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(
+        float(tc.simplex_volumes(*classify.normalize_mesh(verts, tets)).sum()), 1.0
+    )
+    assert ops.evecs.shape == (verts.shape[0], 16)
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_extrinsic_features_of_full_dimensional_meshes_are_depths(n: int) -> None:
+    verts, simplices = kuhn_grid(n, 4, jitter=0.2)
+    verts, simplices = classify.normalize_mesh(verts, simplices)
+    ops = tc.compute_operators(verts, simplices, k=8, gradients=False)
+    features = classify.preprocess.extrinsic_features(verts, simplices, ops)
+    torch.testing.assert_close(features[:, 0], verts.norm(dim=1).log())
+    grid = kuhn_grid(n, 4)[0]  # the unjittered positions tell the boundary vertices
+    on_boundary = ((grid == 0) | (grid == 1)).any(1)
+    lengths = [
+        float((verts[i] - verts[j]).norm())
+        for s in simplices.tolist()
+        for i, j in itertools.combinations(s, 2)
+    ]
+    h = sum(lengths) / len(lengths)  # over the edges of every simplex
+    depth = torch.cdist(verts, verts[on_boundary]).min(1).values
+    torch.testing.assert_close(features[:, 1], (depth + h).log())
+    assert bool((features[on_boundary, 1] == features[on_boundary, 1][0]).all())

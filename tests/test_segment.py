@@ -21,8 +21,14 @@ import pytest
 import torch
 import trimesh
 
+import torchcotan as tc
+from torchcotan.examples.classify import read_labels
 from torchcotan.examples.segment import SegConfig, area_accuracy, read_face_labels, read_parts
 from torchcotan.examples.segment.cli import main
+from torchcotan.examples.segment.preprocess import prepare
+from torchcotan.examples.volumes.cli import main as volumes_main
+from torchcotan.io import load_mesh, save_mesh
+from torchcotan.meshes import kuhn_grid
 
 SHARED = Path(
     os.environ.get(
@@ -262,3 +268,65 @@ def test_cli_on_a_psb_subset(tmp_path: Path) -> None:
     )
     assert rc == 0, err
     assert _accuracy(out) > 0.7, out
+
+
+# ----------------------------------------------------------------------------- tetrahedral volumes
+@pytest.fixture(scope="module")
+def rods(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """6 tetrahedral rods (jittered Kuhn grids, moved and scaled), each tet labelled "end" or
+    "middle" by its position along the rod; one ``.seg`` line per tet."""
+    root = tmp_path_factory.mktemp("rods")
+    (root / "meshes").mkdir()
+    (root / "seg").mkdir()
+    rng = np.random.default_rng(0)
+    rows = []
+    for i in range(6):
+        verts, tets = kuhn_grid(3, 4, jitter=0.2, seed=i)
+        verts = verts * torch.tensor([3.0 * rng.uniform(0.9, 1.1), 1.0, 1.0])
+        x = verts[tets].mean(1)[:, 0]
+        labels = ((x - x.mean()).abs() > 0.25 * (x.max() - x.min())).long()  # 1: the two ends
+        q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        moved = rng.uniform(0.5, 5.0) * verts @ torch.tensor(q) + torch.tensor(rng.normal(size=3))
+        save_mesh(root / "meshes" / f"rod_{i}.mesh", moved, tets)
+        (root / "seg" / f"rod_{i}.seg").write_text("\n".join(map(str, labels.tolist())) + "\n")
+        rows.append((f"rod_{i}.mesh", "rod"))
+    with open(root / "meshes" / "labels.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows([("file", "category"), *rows])
+    (root / "seg" / "parts.csv").write_text("category,part,name\nrod,0,middle\nrod,1,end\n")
+    return root
+
+
+def test_train_evaluate_on_tet_volumes_weights_by_volume(rods: Path, tmp_path: Path) -> None:
+    model = tmp_path / "model.pt"
+    meshes, seg = str(rods / "meshes"), str(rods / "seg")
+    cache = ["--cache", str(tmp_path / "cache")]
+    rc, out, err = _run("train", meshes, "--seg", seg, "--out", str(model), *cache, *QUICK)
+    assert rc == 0, err
+    assert "6 meshes in 1 categories; 4 to train on, 2 held out" in out and "skipped" not in out
+    rc, out, err = _run("evaluate", meshes, "--seg", seg, "--model", str(model), *cache)
+    assert rc == 0, err
+    assert _accuracy(out) > 0.8, out  # the ends are 40% of the volume
+    config = SegConfig(k=16, hks=8, wks=0)
+    entries = read_labels(rods / "meshes")[:1]
+    (sample,), failures = prepare(entries, rods / "meshes", rods / "seg", read_parts(seg), config)
+    assert not failures
+    verts, tets = load_mesh(rods / "meshes" / "rod_0.mesh")
+    assert sample.labels.shape == (tets.shape[0],) and sample.ops.simplices.shape == tets.shape
+    torch.testing.assert_close(sample.area, tc.simplex_volumes(verts, tets))  # the tet volumes
+    # the picture of a held-out volume and its prediction, cut open
+    png = tmp_path / "parts.png"
+    picture = ["picture", str(model), meshes, "--seg", seg, "--cut", "x:0.5", "--out", str(png)]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert volumes_main(picture) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_tet_label_files_are_checked(rods: Path, tmp_path: Path) -> None:
+    seg = tmp_path / "seg"
+    shutil.copytree(rods / "seg", seg)
+    (seg / "rod_0.seg").write_text("0\n1\n")
+    config = SegConfig(k=16, hks=8, wks=0)
+    entries = read_labels(rods / "meshes")[:1]
+    samples, failures = prepare(entries, rods / "meshes", seg, read_parts(seg), config)
+    assert not samples
+    assert re.search(r"holds 2 labels for a mesh of 384 faces", failures["rod_0.mesh"])

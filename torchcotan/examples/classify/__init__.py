@@ -14,13 +14,15 @@ The pipeline, one module per step:
    another folder); the split depends only on the labels, the fraction and the seed, and is
    stored in the model file.
 2. ``preprocess``: ``normalize_mesh`` cleans each mesh with ``torchcotan.cleaning`` (needle faces
-   and tiny fins dropped), centres it and scales it to unit total area; ``mesh_features``
+   and tiny fins dropped), centres it and scales it to unit total area (surfaces) or volume
+   (tetrahedral meshes, such as ``torchcotan.examples.volumes`` writes); ``mesh_features``
    computes its ``Operators`` (lumped mass, L and k eigenpairs) with
    ``torchcotan.compute_operators`` through the content-hash disk cache (by default torchcotan's
    user cache, never next to the data), and the input features per vertex: the log heat kernel
    signature at fixed times (intrinsic) and, by default, two extrinsic features still invariant
    to rigid motions and, after the normalisation, to scale (the log distance to the centroid and
-   the log length of the mean curvature normal). ``prepare`` reports a mesh that cannot be used
+   the log length of the mean curvature normal; on volumes, where that normal is zero inside,
+   the log distance to the boundary instead). ``prepare`` reports a mesh that cannot be used
    (unreadable, non-finite values, fewer vertices than k, a failed factorisation, ...) by name
    and goes on with the others.
 3. ``model``: ``MeshClassifier``, a linear lift, ``torchcotan.nn.DiffusionNetBlock`` residual

@@ -20,14 +20,14 @@ class Config:
 
     k: int = _opt(64, "eigenpairs per mesh, for the HKS and the spectral diffusion")
     hks: int = _opt(16, "heat kernel signature times, log-spaced in [hks_t_min, hks_t_max]")
-    hks_t_min: float = _opt(1e-3, "smallest HKS time (on the unit-area mesh)")
-    hks_t_max: float = _opt(1.0, "largest HKS time (on the unit-area mesh)")
+    hks_t_min: float = _opt(1e-3, "smallest HKS time (on the unit-area or unit-volume mesh)")
+    hks_t_max: float = _opt(1.0, "largest HKS time (on the unit-area or unit-volume mesh)")
     hks_normalize: bool = _opt(
         False, "divide the HKS by the heat trace (torchcotan's scale-invariant form)"
     )
     extrinsic: bool = _opt(
         True,
-        "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal|",
+        "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal| (volumes: log distance to the boundary)",
     )
     width: int = _opt(32, "channels of the per-vertex features in the network")
     blocks: int = _opt(4, "diffusion blocks")

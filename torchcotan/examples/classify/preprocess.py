@@ -10,12 +10,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 import torchcotan as tc
 from torchcotan.cleaning import clean_mesh, normalize_volume
 from torchcotan.features import default_cache_dir
 from torchcotan.io import MeshFileWarning, load_mesh
+from torchcotan.topology import boundary_facets
 
 from .config import Config
 from .data import Entry
@@ -36,7 +38,8 @@ class Sample:
 
 
 def normalize_mesh(verts: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
-    """Clean, centre on the area-weighted centroid and scale to unit total area.
+    """Clean, centre on the mass-weighted centroid and scale to unit total area (unit total
+    n-volume for other simplex dimensions: unit volume for tetrahedra).
 
     Cleaning (``torchcotan.cleaning``) removes what decimation left behind and what would
     dominate the spectral features: faces with less than ``SLIVER_AREA`` times the mean face area
@@ -44,9 +47,10 @@ def normalize_mesh(verts: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
     up to 1e14 and make the eigensolver's Cholesky factorisation fail); then edge-connected
     pieces with less than ``PIECE_AREA`` of the total area (fins of a few faces on a non-manifold
     edge or vertex, which about a third of those meshes have; their tiny area gives them extreme
-    heat kernel signatures); then the vertices that no remaining face uses.
+    heat kernel signatures); then the vertices that no remaining face uses. On a tet mesh the
+    same thresholds apply to tet volumes and to pieces of tets linked across shared triangles.
 
-    Shape: verts (V, 3), faces (F, 3) -> verts (V', 3), faces (F', 3), F' <= F and V' <= V.
+    Shape: verts (V, m), faces (F, n + 1) -> verts (V', m), faces (F', n + 1), F' <= F, V' <= V.
     """
     cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA, duplicates=False)
     verts, _, _ = normalize_volume(cleaned.verts, cleaned.simplices)
@@ -60,12 +64,36 @@ def hks_times(config: Config, dtype: torch.dtype = torch.float64) -> Tensor:
     )
 
 
-def extrinsic_features(verts: Tensor, faces: Tensor, ops: tc.Operators) -> Tensor:
-    """(V, 2): the log distance to the centroid and the log length of the mean curvature normal
-    ``|L x| / m``, invariant to rigid motions (and, on a normalised mesh, to scale)."""
+def extrinsic_features(verts: Tensor, simplices: Tensor, ops: tc.Operators) -> Tensor:
+    """(V, 2) features invariant to rigid motions (and, on a normalised mesh, to scale).
+
+    The first is the log distance to the centroid. The second depends on whether the mesh is
+    a manifold in a larger space (n < m: curves, surfaces) or fills its space (n = m: tets in
+    R^3, triangles in the plane):
+
+    - n < m: the log length of the mean curvature normal ``|L x| / m`` (for surfaces, twice the
+      mean curvature).
+    - n = m: ``L x`` is zero at interior vertices (linear precision), and at boundary vertices
+      it is the area-weighted normal of the boundary, whose length over the mass measures the
+      local mesh size rather than the shape. So the second feature is ``log(d + h)`` instead: d
+      the distance to the nearest boundary vertex (0 on the boundary), h the mean length of the
+      simplices' edges (so that the boundary is finite and close to the first interior layer).
+
+    Shape: verts (V, m), simplices (S, n + 1) -> (V, 2), the dtype of verts.
+    """
     r = verts.norm(dim=1, keepdim=True)
-    H = tc.apply_laplacian(verts, faces, verts).norm(dim=1, keepdim=True) / ops.mass[:, None]
-    return torch.cat([r.clamp_min(1e-6).log(), H.clamp_min(1e-6).log()], 1)
+    n, m = simplices.shape[1] - 1, verts.shape[1]
+    if n < m:
+        L_x = tc.apply_laplacian(verts, simplices, verts)
+        second = L_x.norm(dim=1, keepdim=True) / ops.mass[:, None]
+        return torch.cat([r.clamp_min(1e-6).log(), second.clamp_min(1e-6).log()], 1)
+    boundary = boundary_facets(simplices).reshape(-1).unique()
+    points = verts.detach().cpu().double().numpy()
+    depth, _ = cKDTree(points[boundary.cpu().numpy()]).query(points)
+    d = torch.from_numpy(depth).to(verts)[:, None]
+    ij = simplices[:, torch.combinations(torch.arange(n + 1), 2)]  # (S, edges per simplex, 2)
+    h = (verts[ij[..., 0]] - verts[ij[..., 1]]).norm(dim=-1).mean()
+    return torch.cat([r.clamp_min(1e-6).log(), (d + h).log()], 1)
 
 
 def mesh_features(
@@ -73,19 +101,20 @@ def mesh_features(
 ) -> tuple[Tensor, tc.Operators]:
     """Load and normalise a mesh; its operators (computed, or read from the cache) and features.
 
+    Any simplex dimension: a surface is scaled to unit area, a tet volume (``.mesh``, ``.vtu``)
+    to unit volume, and so on.
+
     Returns:
         features (V, hks + 2) float32, or (V, hks) without ``config.extrinsic``: log HKS at
-        ``hks_times(config)``, then log distance to the centroid and log ``|L x| / m`` (the length
-        of the mean curvature normal, twice the mean curvature), on the unit-area mesh; and its
-        ``Operators`` in float32.
+        ``hks_times(config)``, then ``extrinsic_features`` (log distance to the centroid and, on
+        surfaces, log ``|L x| / m``, the length of the mean curvature normal; on volumes the log
+        distance to the boundary), on the normalised mesh; and its ``Operators`` in float32.
 
     Raises:
         FileNotFoundError, ValueError (and whatever reading or the eigensolver raise) for a mesh
         that cannot be used; ``prepare`` reports and skips those.
     """
     verts, faces = load_mesh(path)
-    if faces.shape[1] != 3:
-        raise ValueError(f"expected a triangle mesh, got simplices with {faces.shape[1]} vertices")
     verts, faces = normalize_mesh(verts, faces)
     if verts.shape[0] < config.k:
         raise ValueError(f"the mesh has {verts.shape[0]} vertices, fewer than k = {config.k}")

@@ -7,7 +7,10 @@ Two commands::
 
 The data: a labels CSV (``file,category``), and in SEG_DIR one ``<stem>.seg`` per mesh (a 0-based
 part id per face, in face order) and ``parts.csv`` (``category,part,name``), the layout of the
-Labeled PSB labels for SHREC 2007 in ``../shared/data/psb_seg``.
+Labeled PSB labels for SHREC 2007 in ``../shared/data/psb_seg``. Tetrahedral volumes work the
+same way with a part id per tet, in tet order (``torchcotan.examples.volumes tetrahedralize
+--seg`` writes them): below, "face" is a simplex of the mesh and "area" its n-volume (the volume
+of a tet), and ``outputs_at="faces"`` gives one output per simplex.
 
 1. ``preprocess``: each mesh is cleaned (repeated faces, needles and tiny fins dropped; dropped
    faces take the prediction of the nearest kept face), centred and scaled to unit area; its

@@ -23,7 +23,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         help="CSV file,category; a relative path that does not exist is looked up in MESH_DIR (default: labels.csv)",
     )
     p.add_argument(
-        "--seg", required=True, help="folder of the <stem>.seg per-face labels and parts.csv"
+        "--seg",
+        required=True,
+        help="folder of the <stem>.seg labels (one per face, or per tet for volumes) and parts.csv",
     )
     p.add_argument(
         "--cache",
@@ -60,7 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser(
         "evaluate",
         help="area-weighted accuracy on the meshes not used for training, per category",
-        description="Prints 'accuracy: X%%' (area-weighted per-face accuracy, the mean over the "
+        description="Prints 'accuracy: X%%' (area-weighted per-face accuracy, volume-weighted per "
+        "tet on volumes, the mean over the "
         "categories present) and one line per category; meshes or labels that cannot be read are "
         "listed and skipped.",
     )

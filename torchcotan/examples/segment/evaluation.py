@@ -17,7 +17,8 @@ from .training import load_model, predict_faces
 
 
 def area_accuracy(pred: torch.Tensor, sample: SegSample) -> float:
-    """The fraction of the mesh's area labelled correctly (all faces of the file)."""
+    """The fraction of the mesh's area labelled correctly (all faces of the file; for a tet
+    volume, the fraction of its volume)."""
     area = sample.area.double()
     return float((area * (pred == sample.labels)).sum() / area.sum())
 

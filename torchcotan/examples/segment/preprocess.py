@@ -1,5 +1,7 @@
-"""From a mesh file and its labels to a ``SegSample``: cleaning with the face map, operators
-(cached, with the gradient operator), input features per vertex."""
+"""From a mesh file and its labels to a ``SegSample``: cleaning with the simplex map, operators
+(cached, with the gradient operator), input features per vertex. Surfaces (a label per face) and
+tetrahedral volumes (a label per tet) alike: "face" is a simplex of the mesh and "area" its
+n-volume."""
 
 from __future__ import annotations
 
@@ -30,9 +32,10 @@ PIECE_AREA = 2e-3  # so are pieces below this fraction of the total area
 @dataclass
 class SegSample:
     """A prepared mesh. Per vertex of the cleaned mesh: ``features`` (V', F) float32 and the
-    float32 ``ops``; per face of the file: ``labels`` (S,), ``area`` (S,) and ``source`` (S,),
-    the face of ``ops.simplices`` whose prediction it takes (itself if it was kept, else the
-    nearest kept face: needles and fins dropped by the cleaning)."""
+    float32 ``ops``; per simplex of the file (face of a surface, tet of a volume): ``labels``
+    (S,), ``area`` (S,), its n-volume (area, or volume for tets), and ``source`` (S,), the
+    simplex of ``ops.simplices`` whose prediction it takes (itself if it was kept, else the
+    nearest kept one: needles and fins dropped by the cleaning)."""
 
     file: str
     category: str
@@ -45,8 +48,9 @@ class SegSample:
 
 
 def vertex_features(verts: Tensor, faces: Tensor, ops: tc.Operators, config: SegConfig) -> Tensor:
-    """(V, F) float32: log HKS at fixed times on the unit-area mesh, log WKS (scale invariant),
-    and the two rigid-motion invariant extrinsic features (``config``)."""
+    """(V, F) float32: log HKS at fixed times on the unit-area (unit-volume) mesh, log WKS (scale
+    invariant), and the two rigid-motion invariant extrinsic features (``config``; see
+    ``classify.preprocess.extrinsic_features``)."""
     times = torch.logspace(
         math.log10(config.hks_t_min), math.log10(config.hks_t_max), config.hks, dtype=verts.dtype
     )
@@ -70,10 +74,9 @@ def prepare_mesh(
     config: SegConfig,
     cache_dir: Path | None,
 ) -> SegSample:
-    """One mesh: read it and its labels, clean, normalise to unit area, operators, features."""
+    """One mesh: read it and its labels (one per simplex), clean, normalise to unit area (unit
+    volume for tets), operators, features."""
     verts, faces = load_mesh(path)
-    if faces.shape[1] != 3:
-        raise ValueError(f"expected a triangle mesh, got simplices with {faces.shape[1]} vertices")
     labels = read_face_labels(labels_path, faces.shape[0], num_parts)
     area = tc.simplex_volumes(verts, faces)
     cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA)

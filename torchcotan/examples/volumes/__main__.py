@@ -1,0 +1,5 @@
+"""``python -m torchcotan.examples.volumes tetrahedralize|picture ...``"""
+
+from .cli import main
+
+raise SystemExit(main())
