@@ -232,7 +232,7 @@ def test_errors() -> None:
     with pytest.raises(TypeError, match=r"verts must be a torch.Tensor, got list"):
         normalize_volume(verts.tolist(), tris)  # type: ignore[arg-type]
     flat = torch.zeros(4, 2, dtype=torch.float64)
-    with pytest.raises(ValueError, match=r"the mesh has no volume to normalise \(total 0.0\)"):
+    with pytest.raises(ValueError, match=r"the mesh has no area to normalise \(total area 0.0\)"):
         normalize_volume(flat, tris)
 
 

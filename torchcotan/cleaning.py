@@ -146,7 +146,8 @@ def normalize_volume(verts: Tensor, simplices: Tensor) -> tuple[Tensor, Tensor, 
     total = simplex_volumes(verts, simplices).sum()
     value = float(total.detach())
     if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"the mesh has no volume to normalise (total {value})")
+        what = {1: "length", 2: "area"}.get(n, "volume")
+        raise ValueError(f"the mesh has no {what} to normalise (total {what} {value})")
     M = mass_matrix(verts, simplices).coalesce()
     mass = verts.new_zeros(verts.shape[0]).index_add(0, M.indices()[0], M.values())
     centre = (mass[:, None] * verts).sum(0) / mass.sum()

@@ -13,11 +13,13 @@ The pipeline, one module per step:
    category for testing (none with ``test_fraction = 0``, to train on every mesh and evaluate on
    another folder); the split depends only on the labels, the fraction and the seed, and is
    stored in the model file.
-2. ``preprocess``: ``normalize_mesh`` cleans each mesh with ``torchcotan.cleaning`` (needle faces
-   and tiny fins dropped), centres it and scales it to unit total area (surfaces) or volume
-   (tetrahedral meshes, such as ``torchcotan.examples.volumes`` writes); ``mesh_features``
-   computes its ``Operators`` (lumped mass, L and k eigenpairs) with
-   ``torchcotan.compute_operators`` through the content-hash disk cache (by default torchcotan's
+2. ``preprocess``: ``normalize_mesh`` centres each mesh and scales it to unit total area
+   (surfaces) or volume (tetrahedral meshes, such as ``torchcotan.examples.volumes`` writes);
+   ``mesh_features`` computes its ``Operators`` (lumped mass, L and k eigenpairs) with
+   ``torchcotan.compute_operators(..., robust=True)``, the robust operators that take the
+   meshes as given (needles, repeated faces, non-manifold fins; ``--no-robust`` cleans them with
+   ``torchcotan.cleaning`` first and uses the plain cotan operators, as models saved before the
+   option did), through the content-hash disk cache (by default torchcotan's
    user cache, never next to the data), and the input features per vertex: the log heat kernel
    signature at fixed times (intrinsic) and, by default, two extrinsic features still invariant
    to rigid motions and, after the normalisation, to scale (the log distance to the centroid and

@@ -25,6 +25,11 @@ class Config:
     hks_normalize: bool = _opt(
         False, "divide the HKS by the heat trace (torchcotan's scale-invariant form)"
     )
+    robust: bool = _opt(
+        True,
+        "robust operators (intrinsic mollification, tufted cover, intrinsic Delaunay) on the mesh as "
+        "given; --no-robust cleans it first (needles, fins) and uses the plain cotan operators",
+    )
     extrinsic: bool = _opt(
         True,
         "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal| (volumes: log distance to the boundary)",

@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 import torchcotan as tc
-from torchcotan.cleaning import clean_mesh, normalize_volume
+from torchcotan.cleaning import clean_mesh, normalize_volume, remove_unreferenced_vertices
 from torchcotan.features import default_cache_dir
 from torchcotan.io import MeshFileWarning, load_mesh
 from torchcotan.topology import boundary_facets
@@ -37,9 +37,11 @@ class Sample:
     ops: tc.Operators
 
 
-def normalize_mesh(verts: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
-    """Clean, centre on the mass-weighted centroid and scale to unit total area (unit total
-    n-volume for other simplex dimensions: unit volume for tetrahedra).
+def normalize_mesh(verts: Tensor, faces: Tensor, clean: bool = True) -> tuple[Tensor, Tensor]:
+    """Clean (``clean``), centre on the mass-weighted centroid and scale to unit total area (unit
+    total n-volume for other simplex dimensions: unit volume for tetrahedra). Without ``clean``
+    only the vertices that no simplex uses are dropped (they have no mass and no features): the
+    robust operators take the rest as it is.
 
     Cleaning (``torchcotan.cleaning``) removes what decimation left behind and what would
     dominate the spectral features: faces with less than ``SLIVER_AREA`` times the mean face area
@@ -52,6 +54,10 @@ def normalize_mesh(verts: Tensor, faces: Tensor) -> tuple[Tensor, Tensor]:
 
     Shape: verts (V, m), faces (F, n + 1) -> verts (V', m), faces (F', n + 1), F' <= F, V' <= V.
     """
+    if not clean:
+        verts, faces, _ = remove_unreferenced_vertices(verts, faces)
+        verts, _, _ = normalize_volume(verts, faces)
+        return verts, faces
     cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA, duplicates=False)
     verts, _, _ = normalize_volume(cleaned.verts, cleaned.simplices)
     return verts, cleaned.simplices
@@ -72,7 +78,7 @@ def extrinsic_features(verts: Tensor, simplices: Tensor, ops: tc.Operators) -> T
     R^3, triangles in the plane):
 
     - n < m: the log length of the mean curvature normal ``|L x| / m`` (for surfaces, twice the
-      mean curvature).
+      mean curvature), with the operators' L and masses (the robust ones where those are used).
     - n = m: ``L x`` is zero at interior vertices (linear precision), and at boundary vertices
       it is the area-weighted normal of the boundary, whose length over the mass measures the
       local mesh size rather than the shape. So the second feature is ``log(d + h)`` instead: d
@@ -84,7 +90,7 @@ def extrinsic_features(verts: Tensor, simplices: Tensor, ops: tc.Operators) -> T
     r = verts.norm(dim=1, keepdim=True)
     n, m = simplices.shape[1] - 1, verts.shape[1]
     if n < m:
-        L_x = tc.apply_laplacian(verts, simplices, verts)
+        L_x = ops.pattern.matvec(ops.L_values.to(verts.dtype), verts)
         second = L_x.norm(dim=1, keepdim=True) / ops.mass[:, None]
         return torch.cat([r.clamp_min(1e-6).log(), second.clamp_min(1e-6).log()], 1)
     boundary = boundary_facets(simplices).reshape(-1).unique()
@@ -115,10 +121,12 @@ def mesh_features(
         that cannot be used; ``prepare`` reports and skips those.
     """
     verts, faces = load_mesh(path)
-    verts, faces = normalize_mesh(verts, faces)
+    verts, faces = normalize_mesh(verts, faces, clean=not config.robust)
     if verts.shape[0] < config.k:
         raise ValueError(f"the mesh has {verts.shape[0]} vertices, fewer than k = {config.k}")
-    ops = tc.compute_operators(verts, faces, k=config.k, cache_dir=cache_dir, gradients=False)
+    ops = tc.compute_operators(
+        verts, faces, k=config.k, cache_dir=cache_dir, gradients=False, robust=config.robust
+    )
     mass = ops.mass if config.hks_normalize else None
     hks = tc.heat_kernel_signature(ops.evals, ops.evecs, hks_times(config), mass=mass)
     features = torch.log(hks.clamp_min(1e-12))

@@ -216,7 +216,9 @@ def load_checkpoint(
                 f"{str(path)!r} is not a classifier saved by train (expected format {FORMAT!r}, got {got!r})"
             )
     known = {f.name for f in fields(Config)}
-    config = Config(**{k: v for k, v in ckpt["config"].items() if k in known})
+    stored = {k: v for k, v in ckpt["config"].items() if k in known}
+    stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes
+    config = Config(**stored)
     net = MeshClassifier(
         ckpt["in_features"], len(ckpt["categories"]), config.width, config.blocks, config.dropout
     )
