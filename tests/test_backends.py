@@ -8,9 +8,15 @@ import torch
 from conftest import kuhn_mesh, load, random_simplices
 
 import torchcotan as tc
+from torchcotan.functional.gradients import vertex_frames, vertex_gradient_values
 from torchcotan.kernels import _numba_simplex as nbk
 from torchcotan.kernels import numba_cpu
 from torchcotan.kernels.edges import degeneracy_tol
+
+
+def _frames_once(verts: torch.Tensor, mesh: tc.SimplexMesh) -> torch.Tensor:
+    with tc.use_backend("torch"):
+        return vertex_frames(verts, mesh)
 
 
 def _everything(verts: torch.Tensor, simplices: torch.Tensor) -> list[torch.Tensor]:
@@ -23,6 +29,9 @@ def _everything(verts: torch.Tensor, simplices: torch.Tensor) -> list[torch.Tens
         mesh.cotan_laplacian(v).values(),
         mesh.mass_matrix(v, "full").values(),
         mesh.apply_laplacian(v, X),
+        # no gradient asked: the backend's kernel; the frames fixed (principal directions of
+        # isolated simplices are only defined up to rounding)
+        vertex_gradient_values(verts, mesh, frames=_frames_once(verts, mesh)),
     ]
     loss = sum((o * o).sum() for o in out) + mesh.dirichlet_energy(v, X)
     (grad,) = torch.autograd.grad(loss, v)

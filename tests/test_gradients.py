@@ -193,3 +193,16 @@ def test_errors() -> None:
         vertex_gradient_values(verts, mesh, frames=torch.zeros(9, 2, 3))
     with pytest.raises(ValueError, match=r"values must have shape \(d, "):
         apply_vertex_gradient(mesh.pattern, torch.zeros(2, 3), verts)
+
+
+@pytest.mark.parametrize("name", ["spot.obj", "octopus-low.mesh"])
+def test_vertex_gradient_kernel_matches_the_differentiable_path(name: str) -> None:
+    # without autograd the backend's compiled kernel builds the operator; with it, torch ops
+    verts, simplices = load(name)
+    verts = verts.double()
+    mesh = tc.SimplexMesh(simplices, verts.shape[0])
+    kernel = vertex_gradient_values(verts, mesh)
+    v = verts.clone().requires_grad_(True)
+    differentiable = vertex_gradient_values(v, mesh)
+    assert differentiable.requires_grad and not kernel.requires_grad
+    torch.testing.assert_close(kernel, differentiable.detach(), rtol=1e-10, atol=1e-12)

@@ -14,8 +14,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .._backend import select
 from .._checks import check_field
-from ..kernels.edges import pair_index_table
+from ..kernels import torch_ops
+from ..kernels.edges import degeneracy_tol, pair_index_table
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
 from ._mesh import as_mesh
@@ -231,19 +233,18 @@ def vertex_gradient_values(
         raise ValueError(f"frames must have shape ({V}, d, {verts.shape[1]}), got {tuple(F.shape)}")
     k = n + 1
     s = mesh.simplices
-    g = _barycentric(v, mesh)[0]  # (S, k, m)
     vol = mesh._volumes(v)[0].to(_WORK)
     mass = v.new_zeros(V, dtype=_WORK).index_add(0, s.reshape(-1), (vol / k).repeat_interleave(k))
     weight = torch.where(mass > 0, 1.0 / mass.clamp_min(torch.finfo(_WORK).tiny), 0.0)
     # entry (row s_a, column s_b) += vol(s)/k / M_{s_a} * f(s_a) . g_b(s)
-    Fa = F[s]  # (S, k, d, m)
-    local = torch.einsum("sadm,sbm->sabd", Fa, g)  # (S, k, k, d)
-    local = local * ((vol / k)[:, None] * weight[s])[:, :, None, None]
+    scale = (vol / k)[:, None] * weight[s]  # (S, k)
     pos = _local_positions(mesh)  # (S, k, k), -1 where a pair is a repeated vertex
-    ok = pos >= 0
-    d = F.shape[1]
-    out = local.new_zeros((d, mesh.pattern.nnz))
-    out = out.index_add(1, pos[ok], local[ok].T)
+    nnz = mesh.pattern.nnz
+    if torch.is_grad_enabled() and v.requires_grad:  # differentiable torch ops
+        g = _barycentric(v, mesh)[0]  # (S, k, m)
+        out = torch_ops.assemble_vertex_gradient(g, s, F, scale, pos, nnz)
+    else:  # the backend's kernel (compiled on the CPU)
+        out = select(v).vertex_gradient(v[0], s, F, scale, pos, nnz, degeneracy_tol(v.dtype))
     return out.to(verts.dtype)
 
 

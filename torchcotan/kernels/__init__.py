@@ -23,6 +23,9 @@ tol, wbar)``
 ``row_layout(edges, edge_ptr, V)``                          ``RowLayout`` of the CSR pattern
 ``assemble(layout, edges, off, diag, sign)``                (B, nnz) coalesced values
 ``csr_matmul(layout, values, X)``                           (V, C) = A X
+``vertex_gradient(verts, simplices, frames, scale,          (d, nnz) values of the vertex
+positions, nnz, tol)``                                      gradient operator, verts (V, m)
+                                                            (``functional.gradients``)
 ==========================================================  ====================================
 
 and the constants ``TAKES`` (what it supports, for error messages) and ``FORK_SAFE``. Shapes:

@@ -543,3 +543,57 @@ def volumes_forward_tet3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-
         vb = verts[bi]
         for s in nb.prange(S):
             vol_out[bi, s] = _tet3(vb, simp, s, tol)[1]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def vertex_gradient(verts, simp, frames, scale, positions, tol, partial):  # type: ignore[no-untyped-def]
+    """The vertex gradient operator's values: partial (nparts, d, nnz), zeroed, one slab per
+    contiguous simplex range.
+
+    Entry ``positions[s, a, b]`` (skipped where -1: a repeated vertex) gets, for each frame
+    direction c, ``scale[s, a] * frames[s_a, c] . g_b(s)``, with g_b the barycentric gradients of
+    simplex s (``g_b = sum_j T[b, j] q_j`` from the QR of its edges; none for degenerate
+    simplices). verts (V, m), frames (V, d, m), scale (S, k) float64.
+    """
+    nparts, d, _ = partial.shape
+    S, k = simp.shape
+    n = k - 1
+    m = verts.shape[1]
+    for part in nb.prange(nparts):
+        s0, s1 = _part_range(part, nparts, S)
+        E = np.empty((n, m))
+        Q = np.empty((n, m))
+        R = np.empty((n, n))
+        T = np.empty((k, n))
+        G = np.empty((k, m))
+        FG = np.empty((k, d))
+        out = partial[part]
+        for s in range(s0, s1):
+            _load_edges(verts, simp, s, E)
+            _, valid = _qr(E, Q, R, tol)
+            if not valid:
+                continue
+            _inverse_rows(R, T)
+            for b in range(k):
+                for c in range(m):
+                    acc = 0.0
+                    for j in range(n):
+                        acc += T[b, j] * Q[j, c]
+                    G[b, c] = acc
+            for a in range(k):
+                ia = simp[s, a]
+                w = scale[s, a]
+                if w == 0.0:
+                    continue
+                for b in range(k):
+                    for c in range(d):
+                        acc = 0.0
+                        for x in range(m):
+                            acc += frames[ia, c, x] * G[b, x]
+                        FG[b, c] = acc
+                for b in range(k):
+                    p = positions[s, a, b]
+                    if p < 0:
+                        continue
+                    for c in range(d):
+                        out[c, p] += w * FG[b, c]

@@ -236,3 +236,28 @@ def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
         kernel = _pick(nbs.csr_matmul, vals.shape[0] * max(1, x.shape[1]) // 16)
         kernel(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
     return torch.from_numpy(y)
+
+
+def vertex_gradient(
+    verts: Tensor,
+    simplices: Tensor,
+    frames: Tensor,
+    scale: Tensor,
+    positions: Tensor,
+    nnz: int,
+    tol: float,
+) -> Tensor:
+    v = _np(verts.to(torch.float64))
+    S = simplices.shape[0]
+    with _threads():
+        partial = np.zeros((_num_parts(S), frames.shape[1], nnz))
+        _pick(nbk.vertex_gradient, S * simplices.shape[1])(
+            v,
+            _np(simplices),
+            _np(frames.to(torch.float64)),
+            _np(scale.to(torch.float64)),
+            _np(positions),
+            tol,
+            partial,
+        )
+    return torch.from_numpy(_sum_slabs(partial)).to(verts.dtype)

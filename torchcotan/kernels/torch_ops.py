@@ -296,3 +296,33 @@ def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
             check_invariants=False,
         )
     return A @ X.to(values.dtype)
+
+
+def assemble_vertex_gradient(
+    g: Tensor, simplices: Tensor, frames: Tensor, scale: Tensor, positions: Tensor, nnz: int
+) -> Tensor:
+    """(d, nnz): entry ``positions[s, a, b]`` (-1: skipped) sums ``scale[s, a] frames[s_a] .
+    g[s, b]`` over the simplices; g (S, k, m) barycentric gradients. Plain torch ops, so also
+    differentiable (``functional.gradients`` differentiates through it)."""
+    local = torch.einsum("sadm,sbm->sabd", frames[simplices], g)  # (S, k, k, d)
+    local = local * scale[:, :, None, None]
+    ok = positions >= 0
+    out = local.new_zeros((frames.shape[1], nnz))
+    return out.index_add(1, positions[ok], local[ok].T)
+
+
+def vertex_gradient(
+    verts: Tensor,
+    simplices: Tensor,
+    frames: Tensor,
+    scale: Tensor,
+    positions: Tensor,
+    nnz: int,
+    tol: float,
+) -> Tensor:
+    E = _edge_rows(verts[None], simplices)[0]  # (S, n, m)
+    R, _, valid = _qr(E, tol)
+    T = _inverse_rows(R, valid)  # (S, k, n), zero on degenerate simplices
+    g = T @ (T[:, 1:].transpose(-1, -2) @ E)  # q_j = rows of R^{-T} E
+    out = assemble_vertex_gradient(g, simplices, frames.to(_WORK), scale.to(_WORK), positions, nnz)
+    return out.to(verts.dtype)
