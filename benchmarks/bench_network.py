@@ -19,6 +19,7 @@ import argparse
 import resource
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,7 @@ from torch import nn
 
 import torchcotan as tc
 from torchcotan.cleaning import clean_mesh, normalize_volume
-from torchcotan.io import load_mesh
+from torchcotan.io import MeshFileWarning, load_mesh
 
 DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "shrec07"
 K = 128
@@ -155,7 +156,9 @@ def _meshes(folder: Path, count: int | None) -> list[tuple[np.ndarray, np.ndarra
     files = sorted(folder.glob("*.off"))[:count]
     out = []
     for f in files:
-        v, s = load_mesh(f)
+        with warnings.catch_warnings():  # repeated faces: the cleaning drops them
+            warnings.simplefilter("ignore", MeshFileWarning)
+            v, s = load_mesh(f)
         c = clean_mesh(v, s)  # both sides get the same cleaned, unit-area mesh
         v, _, _ = normalize_volume(c.verts, c.simplices)
         out.append((v.numpy(), c.simplices.numpy()))

@@ -4,6 +4,7 @@
     python benchmarks/bench_operators.py --quick     # 6 SHREC07 meshes, a 5k surface and tet mesh, k = 16
     python benchmarks/bench_operators.py --threads   # also: 2 threads against 1
     python benchmarks/bench_operators.py --first-call --features   # fresh-cache start; the CLI
+    python benchmarks/bench_operators.py --sizes 5000 20000       # other sizes than 5k, 20k, 100k
 
 The baseline is DiffusionNet's spectral precompute: potpourri3d's ``cotan_laplacian`` and
 ``vertex_areas`` (for tets, scikit-fem's P1 stiffness and row-summed mass, as no DiffusionNet
@@ -276,11 +277,18 @@ def main() -> None:
     parser.add_argument("--first-call", action="store_true", help="also time a fresh start")
     parser.add_argument("--features", action="store_true", help="also time the features CLI")
     parser.add_argument("--no-large", action="store_true", help="SHREC07 meshes only")
+    parser.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        help="vertex counts of the other meshes (default 5k 20k 100k)",
+    )
     args = parser.parse_args()
     ks = args.ks or ([16] if args.quick else [16, 64, 128])
     _set_threads(1)
     shrec = shrec_meshes(6 if args.quick else None)
-    sizes = [] if args.no_large else ([5000] if args.quick else [5000, 20000, 100000])
+    sizes = args.sizes or ([5000] if args.quick else [5000, 20000, 100000])
+    sizes = [] if args.no_large else sizes
     groups = [("SHREC07", shrec)]
     for n in sizes:
         for make in (surface_of_size, tets_of_size):

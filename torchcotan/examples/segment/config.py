@@ -15,7 +15,7 @@ class SegConfig:
     """Hyperparameters of the part segmentation, all stored in the model file; every field is
     also a ``train`` option (``--hks-t-min`` for ``hks_t_min``, ``--no-gradient-features``)."""
 
-    k: int = _opt(64, "eigenpairs per mesh, for the HKS/WKS and the spectral diffusion")
+    k: int = _opt(128, "eigenpairs per mesh, for the HKS/WKS and the spectral diffusion")
     hks: int = _opt(16, "heat kernel signature times, log-spaced in [hks_t_min, hks_t_max]")
     hks_t_min: float = _opt(1e-3, "smallest HKS time (on the unit-area or unit-volume mesh)")
     hks_t_max: float = _opt(1.0, "largest HKS time (on the unit-area or unit-volume mesh)")
@@ -29,9 +29,9 @@ class SegConfig:
     gradient_features: bool = _opt(True, "DiffusionNet's spatial gradient features")
     dropout: float = _opt(0.2, "dropout in the blocks' MLPs")
     label_smoothing: float = _opt(0.1, "label smoothing of the cross entropy")
-    epochs: int = _opt(60, "training epochs (cosine learning-rate decay over them)")
+    epochs: int = _opt(80, "training epochs (cosine learning-rate decay over them)")
     batch_size: int = _opt(4, "meshes per optimiser step (one packed batch)")
-    lr: float = _opt(1e-3, "Adam learning rate")
+    lr: float = _opt(2e-3, "Adam learning rate")
     test_fraction: float = _opt(
         1 / 3,
         "fraction of every category held out (rounded; at least one mesh each side); 0 trains on "
