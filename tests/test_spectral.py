@@ -314,7 +314,9 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
 
     monkeypatch.setattr(eigsh, "block_eigsh", block)
     monkeypatch.setattr(eigsh, "arpack_eigsh", arpack)
-    evals, _ = tc.laplacian_eigs(verts, faces, k=12)
+    k = eigsh.ARPACK_MAX_K + 6  # above ARPACK's crossover
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, k - 1))
+    evals, _ = tc.laplacian_eigs(verts, faces, k=k)
     assert calls == ["block"]
     np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-10, atol=1e-10)
     # a budget too small to converge: ARPACK takes over, silently and as accurately
@@ -322,10 +324,63 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
     calls.clear()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        evals, evecs = tc.laplacian_eigs(verts, faces, k=12)
+        evals, evecs = tc.laplacian_eigs(verts, faces, k=k)
     assert calls == ["block", "arpack"]
     np.testing.assert_allclose(evals.numpy(), ref, rtol=1e-8, atol=1e-9)
-    np.testing.assert_allclose(evecs.numpy().T @ M @ evecs.numpy(), np.eye(12), atol=1e-8)
+    np.testing.assert_allclose(evecs.numpy().T @ M @ evecs.numpy(), np.eye(k), atol=1e-8)
+
+
+def test_small_k_runs_arpack_checked_by_inertia(monkeypatch: pytest.MonkeyPatch) -> None:
+    verts, faces = load("spot.obj")
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
+    pairs = tc.laplacian_eigs(verts, faces, k=12)
+    assert pairs.info.method == "arpack" and pairs.info.notes == ()
+    np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10)
+    # an ARPACK that missed a copy of an eigenvalue (as it does on symmetric meshes): the
+    # inertia count exceeds the pairs found, and the block solver gives the right ones
+    real = eigsh.arpack_eigsh
+
+    def missing_one(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        evals, evecs = real(*args)  # type: ignore[arg-type]
+        keep = np.arange(evals.size) != 5
+        return evals[keep], evecs[:, keep]
+
+    monkeypatch.setattr(eigsh, "arpack_eigsh", missing_one)
+    pairs = tc.laplacian_eigs(verts, faces, k=12)
+    assert pairs.info.method == "block"
+    assert any("inertia check" in note for note in pairs.info.notes)
+    np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["spot.obj", "ico", "octopus-low.mesh"])
+def test_inertia_counts_the_eigenvalues_below_tau(name: str) -> None:
+    verts, simplices = _sphere(3) if name == "ico" else load(name)
+    L = dense(tc.cotan_laplacian(verts, simplices))
+    M = dense(tc.mass_matrix(verts, simplices))
+    w = scipy.linalg.eigh(L, M, eigvals_only=True)
+    Ls, Ms = scipy.sparse.csr_matrix(L), scipy.sparse.csr_matrix(M)
+    checked = 0
+    for i in (1, 4, 9, 15, 24, 40):  # tau between eigenvalues, and just above one (the check's)
+        for tau in (0.5 * (w[i] + w[i + 1]), w[i] * (1 + eigsh.INERTIA_MARGIN)):
+            if np.abs(w - tau).min() < 1e-6 * tau:  # on a (multiple) eigenvalue: no sharp count
+                continue
+            assert eigsh.count_below(Ls, Ms, tau) == int(np.count_nonzero(w < tau))
+            checked += 1
+    assert checked >= 8
+
+
+def test_tets_and_several_components_keep_the_block_solver() -> None:
+    verts, tets = load("bunny.mesh")
+    L = tc.cotan_laplacian(verts, tets)
+    assert eigsh.choose_method(verts.shape[0], 16, L._nnz() / verts.shape[0]) == "block"
+    assert eigsh.choose_method(3000, 16, 7.0, components=2) == "block"
+    assert eigsh.choose_method(3000, 16, 7.0) == "arpack"
+    assert eigsh.choose_method(3000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
+    assert eigsh.choose_method(400, 16, 7.0) == "dense"
+    pairs = tc.laplacian_eigs(verts, tets, k=16)
+    assert pairs.info.method == "block"
 
 
 def test_sparse_path_finds_every_copy_of_a_multiple_eigenvalue() -> None:

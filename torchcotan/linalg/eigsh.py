@@ -3,13 +3,23 @@
 ``L`` symmetric positive semidefinite (a Laplacian: its rows sum to zero), ``M`` symmetric
 positive definite on the rows kept (a lumped or consistent mass). Small problems, or k close to
 their size, are solved densely (LAPACK). Otherwise ``L - sigma M``, with a small negative sigma,
-is factored once (sparse Cholesky) and the block Krylov-Schur solver of ``block_eigs`` runs on
-``(L - sigma M)^{-1} M``, 8 right-hand sides per solve, given the indicator vectors of the
-connected components of L's graph (its null space) as the zero eigenpairs. Where it cannot run
-(k above about n / 2, too many for its basis) or does not converge within its budget of solves,
-ARPACK shift-invert with the same factorisation, one right-hand side per solve, computes the
-pairs instead: slower, and unlike the block solver (which finds multiplicities up to 8 for
-certain) liable to miss copies of a multiple eigenvalue on symmetric meshes.
+is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
+``(L - sigma M)^{-1} M`` with that factor:
+
+- few pairs (k <= ``ARPACK_MAX_K``) of a sparse pencil (at most ``ARPACK_MAX_ROW`` entries per
+  row of L: surfaces and curves, whose factors fill in little) on one connected component:
+  ARPACK, one right-hand side per solve, two to three times faster there than the block
+  solver. Single-vector Lanczos can miss copies of an eigenvalue of exact multiplicity
+  (symmetric meshes), so its result is checked by Sylvester's law of inertia: the number of
+  eigenvalues below ``tau`` (just above the k-th found) is the number of negative pivots of a
+  symmetric LDL^T factorisation of ``L - tau M`` (``count_below``). If that number exceeds the
+  pairs found below tau, or cannot be had, the block solver runs instead (``SolveInfo.notes``
+  says so).
+- otherwise the block Krylov-Schur solver of ``block_eigs``, 8 right-hand sides per solve,
+  given the indicator vectors of the connected components of L's graph (its null space) as the
+  zero eigenpairs; it finds multiplicities up to 8 for certain. Where it cannot run (k above
+  about n / 2, too many for its basis) or does not converge within its budget of solves, ARPACK
+  computes the pairs instead.
 """
 
 from __future__ import annotations
@@ -19,6 +29,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from ..topology import connected_components
@@ -32,7 +43,15 @@ from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 # k = 128: 0.155 s against 0.229 s with its large-mesh default of 4 k + 96, whose Ritz steps cost
 # more than they save there). ARPACK is faster for k <= 32 (0.010 s against 0.024 s at n = 1500,
 # k = 16) but can miss copies of multiple eigenvalues (symmetric meshes), so it stays the fallback.
+# ARPACK's crossover, measured the same way (one thread, its time with the inertia check against
+# the block solver's): at n = 1500 (SHREC07), k = 16: 9.6 ms against 16 ms; a 20k-vertex surface,
+# k = 16: 0.18 s against 0.28 s; k = 32: 0.36 s against 0.38 s (a wash); k = 64: ARPACK 1.5x
+# slower. Tets (about 15 entries per row of L) fill in more: their LDL^T for the check costs as
+# much as ARPACK saves (5k tets, k = 16: 0.105 s against 0.101 s), so they keep the block solver.
 DENSE_LIMIT = 500
+ARPACK_MAX_K = 24
+ARPACK_MAX_ROW = 10.0  # mean entries per row of L (diagonal included)
+INERTIA_MARGIN = 1e-4  # tau = lambda_k (1 + margin): the window where a near-multiple counts
 SMALL_BASIS_LIMIT = 20_000
 BLOCK_MAX_SOLVES: int | None = None  # the block solver's budget (None: its default)
 
@@ -61,10 +80,16 @@ class SolveInfo(NamedTuple):
     notes: tuple[str, ...]
 
 
-def choose_method(n: int, k: int) -> str:
-    """The solver ``generalized_eigsh`` uses for k pairs of an n-row pencil: "dense" or "block"
-    (see the crossovers above; ARPACK is the block solver's fallback)."""
-    return "dense" if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1 else "block"
+def choose_method(n: int, k: int, row_entries: float = 7.0, components: int = 1) -> str:
+    """The solver ``generalized_eigsh`` tries first for k pairs of an n-row pencil whose L has
+    ``row_entries`` entries per row on average and ``components`` connected components:
+    "dense", "arpack" (checked by inertia, the block solver where the check fails) or "block"
+    (see the crossovers above)."""
+    if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1:
+        return "dense"
+    if 2 <= k <= ARPACK_MAX_K and row_entries <= ARPACK_MAX_ROW and components == 1:
+        return "arpack"
+    return "block"
 
 
 def quality(L: Any, M: Any, evals: np.ndarray, evecs: np.ndarray) -> tuple[float, float]:
@@ -101,6 +126,8 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
     notes: list[str] = []
     if choose_method(n, k) == "dense":
         return _dense(L, M, k, notes)
+    null = component_indicators(L, k)
+    first = choose_method(n, k, L.nnz / max(n, 1), null.shape[1])
     ratio = L.diagonal() / M.diagonal()
     median = float(np.median(ratio)) if n else 1.0
     for rel in SHIFTS:
@@ -110,7 +137,9 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
         except NotPositiveDefiniteError:
             notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
             continue
-        evals, evecs, method = _shift_invert(L, M, k, sigma, factor.solve_numpy)
+        evals, evecs, method = _shift_invert(
+            L, M, k, sigma, factor.solve_numpy, null, first == "arpack" and rel == SHIFTS[0], notes
+        )
         res, orth = quality(L, M, evals, evecs)
         for _ in range(2):
             if res <= TOLERANCE and orth <= TOLERANCE:
@@ -144,12 +173,33 @@ def _dense(L: Any, M: Any, k: int, notes: list[str]) -> tuple[np.ndarray, np.nda
 
 
 def _shift_invert(
-    L: Any, M: Any, k: int, sigma: float, solve: Callable[[np.ndarray], np.ndarray]
+    L: Any,
+    M: Any,
+    k: int,
+    sigma: float,
+    solve: Callable[[np.ndarray], np.ndarray],
+    null: np.ndarray,
+    arpack_first: bool,
+    notes: list[str],
 ) -> tuple[np.ndarray, np.ndarray, str]:
+    """(evals, evecs, method) by ARPACK checked by inertia (``arpack_first``: only with the
+    first shift, so on a pencil whose matrices are not extreme) or the block solver."""
     n = L.shape[0]
+    if arpack_first:
+        try:
+            evals, evecs = arpack_eigsh(L, M, k + 1, sigma, solve)  # one more: its gap
+        except sla.ArpackError as err:
+            notes.append(f"arpack failed ({err}): block solver")
+        else:
+            tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
+            below = count_below(L, M, tau)
+            found = int(np.count_nonzero(evals < tau))
+            if below is not None and below == found:
+                return evals[:k], evecs[:, :k], "arpack"
+            why = "no symmetric LDL^T" if below is None else f"{below} below it, {found} found"
+            notes.append(f"arpack: inertia check at tau = {tau:.6g} failed ({why}): block solver")
     basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
-        null = component_indicators(L, k)
         evals, evecs = block_eigsh(
             L, M, k, sigma, solve, max_solves=BLOCK_MAX_SOLVES, nullspace=null, max_basis=basis
         )
@@ -181,6 +231,27 @@ def shift_invert_solver(L: Any, M: Any) -> tuple[float, Callable[[np.ndarray], n
     sigma = -1e-8 * float(np.median(L.diagonal() / M.diagonal()))
     factor = CholeskyFactor.from_scipy(L - sigma * M)
     return sigma, factor.solve_numpy
+
+
+def count_below(L: Any, M: Any, tau: float) -> int | None:
+    """The number of eigenvalues of the pencil (L, M) below ``tau`` (M positive definite), by
+    Sylvester's law of inertia: the negative pivots of a symmetric factorisation ``P (L - tau M)
+    P^T = L D L^T`` (SuperLU with diagonal pivots only and a symmetric minimum-degree ordering;
+    D is the diagonal of its U). None where that factorisation is not symmetric (a zero pivot
+    made SuperLU pivot off the diagonal) or fails: no count, rather than a wrong one."""
+    A = sp.csc_matrix(L - tau * M)
+    try:
+        lu = sla.splu(
+            A,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+    except RuntimeError:  # exactly singular
+        return None
+    if not np.array_equal(lu.perm_r, lu.perm_c):
+        return None
+    return int(np.count_nonzero(lu.U.diagonal() < 0))
 
 
 def component_indicators(L: Any, k: int) -> np.ndarray:
