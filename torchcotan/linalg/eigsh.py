@@ -96,10 +96,12 @@ def quality(L: Any, M: Any, evals: np.ndarray, evecs: np.ndarray) -> tuple[float
     """(relative residual, M-orthonormality error) of eigenpairs (see ``SolveInfo``)."""
     if evecs.size == 0:
         return 0.0, 0.0
-    R = np.asarray(L @ evecs) - np.asarray(M @ evecs) * evals[None, :]
-    scale = float(abs(L).max()) * np.abs(evecs).max(axis=0)
-    res = float((np.abs(R).max(axis=0) / np.maximum(scale, np.finfo(float).tiny)).max())
-    G = evecs.T @ np.asarray(M @ evecs)
+    with single_threaded_blas():  # as the solvers: threads waiting for a busy core cost 3-8x
+        MX = np.asarray(M @ evecs)
+        R = np.asarray(L @ evecs) - MX * evals[None, :]
+        scale = float(abs(L).max()) * np.abs(evecs).max(axis=0)
+        res = float((np.abs(R).max(axis=0) / np.maximum(scale, np.finfo(float).tiny)).max())
+        G = evecs.T @ MX
     return res, float(np.abs(G - np.eye(G.shape[0])).max())
 
 
