@@ -157,10 +157,15 @@ def _ours(verts: np.ndarray, simplices: np.ndarray, k: int) -> np.ndarray:
 
 
 def _method(verts: np.ndarray, simplices: np.ndarray, k: int) -> str:
-    """The solver generalized_eigsh chooses for this problem (its fallbacks aside)."""
+    """The solver generalized_eigsh tries first for this problem (its checks and fallbacks
+    aside): from the size, k, L's entries per row and the connected components."""
     from torchcotan.linalg.eigsh import choose_method
+    from torchcotan.topology import connected_components
 
-    return choose_method(verts.shape[0], k)
+    V = verts.shape[0]
+    mesh = tc.SimplexMesh(torch.from_numpy(simplices), V)
+    count, _ = connected_components(mesh.edges, V)
+    return choose_method(V, k, mesh.pattern.nnz / V, count)
 
 
 def compare(meshes: list[Mesh], k: int, label: str) -> dict:

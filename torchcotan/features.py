@@ -82,7 +82,8 @@ def mesh_operators(
     cache_dir: str | os.PathLike[str] | None = None,
     robust: bool = False,
 ) -> Operators:
-    """``compute_operators`` in float64 (``robust``: the robust operators, see there).
+    """``compute_operators`` in float64 without the gradient operator, which no feature here
+    uses (``robust``: the robust operators, see there).
 
     Raises:
         ValueError: k not an int >= 2, or more than the vertices the simplices use (unreferenced
@@ -96,7 +97,9 @@ def mesh_operators(
             f"k = {k} is more than the {referenced} vertices the mesh's simplices use; "
             f"ask for at most {referenced} eigenpairs"
         )
-    return compute_operators(verts.double(), simplices, k=k, cache_dir=cache_dir, robust=robust)
+    return compute_operators(
+        verts.double(), simplices, k=k, cache_dir=cache_dir, gradients=False, robust=robust
+    )
 
 
 def features_from_operators(
