@@ -378,6 +378,7 @@ def test_tets_and_several_components_keep_the_block_solver() -> None:
     assert eigsh.choose_method(3000, 16, 7.0, components=2) == "block"
     assert eigsh.choose_method(3000, 16, 7.0) == "arpack"
     assert eigsh.choose_method(3000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
+    assert eigsh.choose_method(eigsh.ARPACK_MAX_N + 1, 16, 7.0) == "block"
     assert eigsh.choose_method(400, 16, 7.0) == "dense"
     pairs = tc.laplacian_eigs(verts, tets, k=16)
     assert pairs.info.method == "block"

@@ -6,15 +6,16 @@ their size, are solved densely (LAPACK). Otherwise ``L - sigma M``, with a small
 is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
 ``(L - sigma M)^{-1} M`` with that factor:
 
-- few pairs (k <= ``ARPACK_MAX_K``) of a sparse pencil (at most ``ARPACK_MAX_ROW`` entries per
-  row of L: surfaces and curves, whose factors fill in little) on one connected component:
+- few pairs (k <= ``ARPACK_MAX_K``) of a small (n <= ``ARPACK_MAX_N``), sparse pencil (at most
+  ``ARPACK_MAX_ROW`` entries per row of L: surfaces and curves, whose factors fill in little) on
+  one connected component:
   ARPACK, one right-hand side per solve, two to three times faster there than the block
   solver. Single-vector Lanczos can miss copies of an eigenvalue of exact multiplicity
   (symmetric meshes), so its result is checked by Sylvester's law of inertia: the number of
   eigenvalues below ``tau`` (just above the k-th found) is the number of negative pivots of a
-  symmetric LDL^T factorisation of ``L - tau M`` (``count_below``). If that number exceeds the
-  pairs found below tau, or cannot be had, the block solver runs instead (``SolveInfo.notes``
-  says so).
+  symmetric LDL^T factorisation of ``L - tau M`` (``count_below``). If that number is not the
+  number of pairs found below tau, or cannot be had, the block solver runs instead
+  (``SolveInfo.notes`` says so).
 - otherwise the block Krylov-Schur solver of ``block_eigs``, 8 right-hand sides per solve,
   given the indicator vectors of the connected components of L's graph (its null space) as the
   zero eigenpairs; it finds multiplicities up to 8 for certain. Where it cannot run (k above
@@ -41,15 +42,18 @@ from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 # k is above a quarter of them (n = 600, k = 128: 0.067 s dense, 0.068 s ARPACK, 0.115 s block);
 # above, the block solver, with a basis of 2 k + 32 on meshes up to 20k vertices (at n = 1500,
 # k = 128: 0.155 s against 0.229 s with its large-mesh default of 4 k + 96, whose Ritz steps cost
-# more than they save there). ARPACK is faster for k <= 32 (0.010 s against 0.024 s at n = 1500,
-# k = 16) but can miss copies of multiple eigenvalues (symmetric meshes), so it stays the fallback.
-# ARPACK's crossover, measured the same way (one thread, its time with the inertia check against
+# more than they save there). ARPACK is faster for small k (0.010 s against 0.024 s at n = 1500,
+# k = 16) but can miss copies of multiple eigenvalues (symmetric meshes): it runs only where an
+# inertia count checks it. ARPACK's crossover, measured the same way (one thread, its time with the inertia check against
 # the block solver's): at n = 1500 (SHREC07), k = 16: 9.6 ms against 16 ms; a 20k-vertex surface,
 # k = 16: 0.18 s against 0.28 s; k = 32: 0.36 s against 0.38 s (a wash); k = 64: ARPACK 1.5x
 # slower. Tets (about 15 entries per row of L) fill in more: their LDL^T for the check costs as
 # much as ARPACK saves (5k tets, k = 16: 0.105 s against 0.101 s), so they keep the block solver.
+# So do larger surfaces, whose LDL^T grows faster than ARPACK's gain: compute_operators at k = 16
+# on 50k and 100k vertices took the same time either way (1.1 s, 3.0 s).
 DENSE_LIMIT = 500
 ARPACK_MAX_K = 24
+ARPACK_MAX_N = 20_000
 ARPACK_MAX_ROW = 10.0  # mean entries per row of L (diagonal included)
 INERTIA_MARGIN = 1e-4  # tau = lambda_k (1 + margin): the window where a near-multiple counts
 SMALL_BASIS_LIMIT = 20_000
@@ -87,7 +91,8 @@ def choose_method(n: int, k: int, row_entries: float = 7.0, components: int = 1)
     (see the crossovers above)."""
     if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1:
         return "dense"
-    if 2 <= k <= ARPACK_MAX_K and row_entries <= ARPACK_MAX_ROW and components == 1:
+    small = n <= ARPACK_MAX_N and 2 <= k <= ARPACK_MAX_K
+    if small and row_entries <= ARPACK_MAX_ROW and components == 1:
         return "arpack"
     return "block"
 
