@@ -140,7 +140,8 @@ class BaselineNet(nn.Module):
 def _torch_ops(o: dict) -> dict:
     def sparse(m: sp.coo_matrix) -> torch.Tensor:
         idx = torch.from_numpy(np.stack([m.row, m.col]).astype(np.int64))
-        return torch.sparse_coo_tensor(idx, torch.from_numpy(m.data).float(), m.shape).coalesce()
+        values = torch.from_numpy(m.data).float()
+        return torch.sparse_coo_tensor(idx, values, m.shape, check_invariants=True).coalesce()
 
     return {
         "mass": torch.from_numpy(o["mass"]).float(),
