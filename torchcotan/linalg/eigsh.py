@@ -276,11 +276,28 @@ def component_indicators(L: Any, k: int) -> np.ndarray:
 def arpack_eigsh(
     L: Any, M: Any, k: int, sigma: float, solve: Callable[[np.ndarray], np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ARPACK shift-invert Lanczos, ``solve`` applying ``(L - sigma M)^{-1}``: the fallback."""
+    """ARPACK shift-invert Lanczos, ``solve`` applying ``(L - sigma M)^{-1}``.
+
+    A diagonal M (lumped masses) is taken into the operator: with ``D = M^{1/2}`` the pencil is
+    the standard problem of ``D^{-1} L D^{-1}``, whose shift-invert operator is ``D (L - sigma
+    M)^{-1} D`` and whose eigenvectors y give ``x = D^{-1} y`` (M-orthonormal as the y are
+    orthonormal). ARPACK then asks for no products with M: on small meshes those, one Python
+    round trip each, cost as much as the solves.
+    """
     n = L.shape[0]
-    op = sla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
     v0 = np.linspace(1.0, 2.0, n)  # deterministic start: the same spectrum every run
+    diagonal = sp.issparse(M) and M.nnz == n and bool((M.tocoo().row == M.tocoo().col).all())
     with single_threaded_blas():
-        evals, evecs = sla.eigsh(L, k=k, M=M, sigma=sigma, OPinv=op, v0=v0, tol=1e-12)
+        if diagonal:
+            d = np.sqrt(M.diagonal())
+            op = sla.LinearOperator((n, n), matvec=lambda y: d * solve(d * y), dtype=np.float64)
+            A = sla.LinearOperator(
+                (n, n), matvec=lambda y: np.asarray(L @ (y / d)) / d, dtype=np.float64
+            )
+            evals, Y = sla.eigsh(A, k=k, sigma=sigma, OPinv=op, v0=v0, tol=1e-12)
+            evecs = Y / d[:, None]
+        else:
+            op = sla.LinearOperator((n, n), matvec=solve, dtype=np.float64)
+            evals, evecs = sla.eigsh(L, k=k, M=M, sigma=sigma, OPinv=op, v0=v0, tol=1e-12)
     order = np.argsort(evals)
     return evals[order], evecs[:, order]
