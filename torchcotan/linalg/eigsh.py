@@ -286,10 +286,11 @@ def arpack_eigsh(
     """
     n = L.shape[0]
     v0 = np.linspace(1.0, 2.0, n)  # deterministic start: the same spectrum every run
-    diagonal = sp.issparse(M) and M.nnz == n and bool((M.tocoo().row == M.tocoo().col).all())
+    coo = M.tocoo() if sp.issparse(M) else None
+    diagonal = coo is not None and coo.nnz == n and bool((coo.row == coo.col).all())
     with single_threaded_blas():
         if diagonal:
-            d = np.sqrt(M.diagonal())
+            d = np.sqrt(M.diagonal())  # > 0: rows without mass are left out by the callers
             op = sla.LinearOperator((n, n), matvec=lambda y: d * solve(d * y), dtype=np.float64)
             A = sla.LinearOperator(
                 (n, n), matvec=lambda y: np.asarray(L @ (y / d)) / d, dtype=np.float64
