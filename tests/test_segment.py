@@ -330,3 +330,33 @@ def test_tet_label_files_are_checked(rods: Path, tmp_path: Path) -> None:
     samples, failures = prepare(entries, rods / "meshes", seg, read_parts(seg), config)
     assert not samples
     assert re.search(r"holds 2 labels for a mesh of 384 faces", failures["rod_0.mesh"])
+
+
+def test_robust_keeps_every_face_as_given(data: Path, tmp_path: Path) -> None:
+    # a mesh with a repeated face and a needle: --robust keeps both (no cleaning, no face map)
+    verts, faces = load_mesh(data / "meshes" / "capsule_0.off")
+    F = faces.shape[0]
+    needle = torch.tensor([[faces[0, 0], faces[0, 1], verts.shape[0]]])
+    tip = (0.5 * (verts[faces[0, 0]] + verts[faces[0, 1]]) + 1e-9)[None]
+    bad = tmp_path / "meshes"
+    bad.mkdir()
+    save_mesh(bad / "bad.off", torch.cat([verts, tip]), torch.cat([faces, faces[:1], needle]))
+    labels = (data / "seg" / "capsule_0.seg").read_text().split()
+    seg = tmp_path / "seg"
+    shutil.copytree(data / "seg", seg)
+    (seg / "bad.seg").write_text("\n".join([*labels, labels[0], labels[0]]) + "\n")
+    (bad / "labels.csv").write_text("file,category\nbad.off,capsule\n")
+    entries = read_labels(bad, "labels.csv")
+    parts = read_parts(seg)
+    for robust, kept_all in ((True, True), (False, False)):
+        config = SegConfig(k=8, hks=4, wks=0, robust=robust)
+        with pytest.warns(tc.io.MeshFileWarning):
+            samples, failures = prepare(entries, bad, seg, parts, config, None, False)
+        assert not failures
+        (s,) = samples
+        assert s.labels.shape == (F + 2,)
+        assert bool(s.kept.all()) == kept_all
+        if robust:
+            assert torch.equal(s.source, torch.arange(F + 2))
+            assert s.ops.simplices.shape[0] == F + 2
+            assert bool(torch.isfinite(s.features).all())

@@ -24,6 +24,11 @@ class SegConfig:
         True,
         "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal| (volumes: log distance to the boundary)",
     )
+    robust: bool = _opt(
+        False,
+        "robust operators (mollification, tufted cover, intrinsic Delaunay) on every face as given, "
+        "instead of cleaning needles and fins away first",
+    )
     width: int = _opt(64, "channels of the per-vertex features in the network")
     blocks: int = _opt(4, "DiffusionNet blocks")
     gradient_features: bool = _opt(True, "DiffusionNet's spatial gradient features")

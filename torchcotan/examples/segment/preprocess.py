@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 from torch import Tensor
 
 import torchcotan as tc
-from torchcotan.cleaning import clean_mesh, normalize_volume
+from torchcotan.cleaning import clean_mesh, normalize_volume, remove_unreferenced_vertices
 from torchcotan.io import MeshFileWarning, load_mesh
 
 from ..classify.data import Entry
@@ -74,11 +74,24 @@ def prepare_mesh(
     config: SegConfig,
     cache_dir: Path | None,
 ) -> SegSample:
-    """One mesh: read it and its labels (one per simplex), clean, normalise to unit area (unit
-    volume for tets), operators, features."""
+    """One mesh: read it and its labels (one per simplex), clean (or, with ``config.robust``,
+    keep every simplex and use the robust operators), normalise to unit area (unit volume for
+    tets), operators, features."""
     verts, faces = load_mesh(path)
     labels = read_face_labels(labels_path, faces.shape[0], num_parts)
     area = tc.simplex_volumes(verts, faces)
+    if config.robust:  # every face as given: the robust operators take needles and fins
+        v, simplices, _ = remove_unreferenced_vertices(verts, faces)
+        v, _, _ = normalize_volume(v, simplices)
+        if v.shape[0] < config.k:
+            raise ValueError(f"the mesh has {v.shape[0]} vertices, fewer than k = {config.k}")
+        ops = tc.compute_operators(v, simplices, k=config.k, cache_dir=cache_dir, robust=True)
+        every = torch.arange(faces.shape[0])
+        features = vertex_features(v, simplices, ops, config)
+        kept = torch.ones(faces.shape[0], dtype=torch.bool)
+        return SegSample(
+            path.name, category, features, ops.to(dtype=torch.float32), labels, area, every, kept
+        )
     cleaned = clean_mesh(verts, faces, SLIVER_AREA, PIECE_AREA)
     v, _, _ = normalize_volume(cleaned.verts, cleaned.simplices)
     if v.shape[0] < config.k:
