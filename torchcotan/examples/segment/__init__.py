@@ -13,7 +13,8 @@ same way with a part id per tet, in tet order (``torchcotan.examples.volumes tet
 of a tet), and ``outputs_at="faces"`` gives one output per simplex.
 
 1. ``preprocess``: each mesh is cleaned (repeated faces, needles and tiny fins dropped; dropped
-   faces take the prediction of the nearest kept face), centred and scaled to unit area; its
+   faces take the prediction of the nearest kept face; ``--robust`` keeps every face and uses
+   the robust operators instead), centred and scaled to unit area; its
    ``Operators`` (with the gradient operator) come from ``torchcotan.compute_operators`` through
    the user cache; the features per vertex are log HKS at fixed times, log WKS and two rigid-motion
    invariant extrinsic features: nothing depends on the mesh's orientation or position.
