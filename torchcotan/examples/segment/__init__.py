@@ -12,9 +12,10 @@ same way with a part id per tet, in tet order (``torchcotan.examples.volumes tet
 --seg`` writes them): below, "face" is a simplex of the mesh and "area" its n-volume (the volume
 of a tet), and ``outputs_at="faces"`` gives one output per simplex.
 
-1. ``preprocess``: each mesh is cleaned (repeated faces, needles and tiny fins dropped; dropped
-   faces take the prediction of the nearest kept face; ``--robust`` keeps every face and uses
-   the robust operators instead), centred and scaled to unit area; its
+1. ``preprocess``: each mesh keeps every face as given and gets the robust operators
+   (``--no-robust``: it is cleaned instead, repeated faces, needles and tiny fins dropped, and
+   dropped faces take the prediction of the nearest kept face), is centred and scaled to unit
+   area; its
    ``Operators`` (with the gradient operator) come from ``torchcotan.compute_operators`` through
    the user cache; the features per vertex are log HKS at fixed times, log WKS and two rigid-motion
    invariant extrinsic features: nothing depends on the mesh's orientation or position.

@@ -25,9 +25,9 @@ class SegConfig:
         "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal| (volumes: log distance to the boundary)",
     )
     robust: bool = _opt(
-        False,
-        "robust operators (mollification, tufted cover, intrinsic Delaunay) on every face as given, "
-        "instead of cleaning needles and fins away first",
+        True,
+        "robust operators (mollification, tufted cover, intrinsic Delaunay) on every face as given; "
+        "--no-robust cleans needles and fins away first (models saved before the option did)",
     )
     width: int = _opt(64, "channels of the per-vertex features in the network")
     blocks: int = _opt(4, "DiffusionNet blocks")

@@ -152,7 +152,8 @@ def prepare(
         samples.append(sample)
     if suspect:
         warnings.warn(
-            f"{suspect} of {len(entries)} meshes list a face twice (the copies are dropped)",
+            f"{suspect} of {len(entries)} meshes list a face twice ("
+            + ("kept as given)" if config.robust else "the copies are dropped)"),
             MeshFileWarning,
             stacklevel=2,
         )

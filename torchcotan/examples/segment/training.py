@@ -192,7 +192,9 @@ def load_model(
                 f"{str(path)!r} is not a model saved by segment train (format {got!r})"
             )
     known = {f.name for f in fields(SegConfig)}
-    config = SegConfig(**{k: v for k, v in ckpt["config"].items() if k in known})
+    stored = {k: v for k, v in ckpt["config"].items() if k in known}
+    stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes
+    config = SegConfig(**stored)
     parts: dict[str, list[str]] = ckpt["parts"]
     net = PartSegmenter(
         ckpt["in_features"],
