@@ -354,6 +354,43 @@ def test_small_k_runs_arpack_checked_by_inertia(monkeypatch: pytest.MonkeyPatch)
     np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10)
 
 
+def test_lumped_mass_stored_on_the_pattern_is_taken_as_diagonal() -> None:
+    # laplacian_eigs hands the solvers a lumped mass stored on L's pattern (explicit zeros off
+    # the diagonal); both solvers must fold it into the operator rather than multiply by it
+    from torchcotan.linalg.block_eigs import mass_diagonal
+
+    d = np.array([1.0, 2.0, 3.0])
+    stored = scipy.sparse.csr_matrix(
+        (np.array([1.0, 0.0, 2.0, 0.0, 3.0]), [0, 1, 1, 0, 2], [0, 2, 4, 5])
+    )
+    np.testing.assert_array_equal(mass_diagonal(stored), d)
+    np.testing.assert_array_equal(mass_diagonal(d), d)
+    assert mass_diagonal(scipy.sparse.csr_matrix(np.array([[2.0, 1.0], [1.0, 2.0]]))) is None
+    with pytest.raises(TypeError, match="M must be"):
+        mass_diagonal([1.0, 2.0])
+    verts, faces = load("spot.obj")
+    L = scipy.sparse.csr_matrix(dense(tc.cotan_laplacian(verts, faces)))
+    m = dense(tc.mass_matrix(verts, faces)).sum(axis=1)
+    M_on_pattern = L.copy()  # L's pattern holds the diagonal (a Laplacian's rows sum to zero)
+    rows = np.repeat(np.arange(L.shape[0]), np.diff(L.indptr))
+    M_on_pattern.data = np.where(rows == L.indices, m[rows], 0.0)
+    assert M_on_pattern.nnz == L.nnz  # the zeros are stored
+
+    class Counted(scipy.sparse.csr_matrix):
+        products = 0
+
+        def __matmul__(self, other: object) -> object:
+            Counted.products += 1
+            return super().__matmul__(other)
+
+    sigma, solve = eigsh.shift_invert_solver(L, M_on_pattern)
+    evals, evecs = eigsh.arpack_eigsh(L, Counted(M_on_pattern), 8, sigma, solve)
+    assert Counted.products == 0
+    ref = scipy.linalg.eigh(L.toarray(), np.diag(m), eigvals_only=True, subset_by_index=(0, 7))
+    np.testing.assert_allclose(evals, ref, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(evecs.T @ (m[:, None] * evecs), np.eye(8), atol=1e-8)
+
+
 @pytest.mark.parametrize("name", ["spot.obj", "ico", "octopus-low.mesh"])
 def test_inertia_counts_the_eigenvalues_below_tau(name: str) -> None:
     verts, simplices = _sphere(3) if name == "ico" else load(name)

@@ -227,6 +227,21 @@ def _orthonormalise(
     return C, X, R
 
 
+def mass_diagonal(M: Any) -> np.ndarray | None:
+    """M's diagonal (float64) where M is diagonal: given as its diagonal (n,), or as a sparse
+    matrix whose other stored entries are all zero (a lumped mass stored on L's pattern); None
+    for a sparse M with nonzeros off the diagonal."""
+    if isinstance(M, np.ndarray) and M.ndim == 1:
+        return np.asarray(M, dtype=np.float64)
+    if not sp.issparse(M):
+        raise TypeError(f"M must be a sparse matrix or a 1-D array of its diagonal, got {type(M)}")
+    Ms = sp.csr_matrix(M, dtype=np.float64)
+    d = Ms.diagonal()
+    if np.count_nonzero(Ms.data) == np.count_nonzero(d):  # explicit zeros off the diagonal
+        return d
+    return None
+
+
 def _operator(
     M: Any, n: int, solve: Solve
 ) -> tuple[np.ndarray | None, _Mass, Callable[[np.ndarray], np.ndarray]]:
@@ -237,16 +252,7 @@ def _operator(
     the Euclidean one and A becomes ``D K^{-1} D``. Returns (the diagonal of D or None, the
     inner product's matrix, ``Q -> A Q`` for Fortran-ordered (n, r) Q, Fortran-ordered).
     """
-    diag: np.ndarray | None = None
-    if isinstance(M, np.ndarray) and M.ndim == 1:
-        diag = np.asarray(M, dtype=np.float64)
-    elif sp.issparse(M):
-        Ms = sp.csr_matrix(M, dtype=np.float64)
-        d = Ms.diagonal()
-        if np.count_nonzero(Ms.data) == np.count_nonzero(d):  # explicit zeros off the diagonal
-            diag = d
-    else:
-        raise TypeError(f"M must be a sparse matrix or a 1-D array of its diagonal, got {type(M)}")
+    diag = mass_diagonal(M)
     if diag is not None:
         if diag.shape != (n,) or not bool((diag > 0).all()):
             raise ValueError(f"the diagonal of M must be ({n},) and positive")

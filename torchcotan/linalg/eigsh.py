@@ -34,7 +34,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from ..topology import connected_components
-from .block_eigs import NotConvergedError, block_eigsh, single_threaded_blas
+from .block_eigs import NotConvergedError, block_eigsh, mass_diagonal, single_threaded_blas
 from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 
 # Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
@@ -278,7 +278,7 @@ def arpack_eigsh(
 ) -> tuple[np.ndarray, np.ndarray]:
     """ARPACK shift-invert Lanczos, ``solve`` applying ``(L - sigma M)^{-1}``.
 
-    A diagonal M (lumped masses) is taken into the operator: with ``D = M^{1/2}`` the pencil is
+    A diagonal M (lumped masses, also when stored on L's pattern) is taken into the operator: with ``D = M^{1/2}`` the pencil is
     the standard problem of ``D^{-1} L D^{-1}``, whose shift-invert operator is ``D (L - sigma
     M)^{-1} D`` and whose eigenvectors y give ``x = D^{-1} y`` (M-orthonormal as the y are
     orthonormal). ARPACK then asks for no products with M: on small meshes those, one Python
@@ -286,11 +286,10 @@ def arpack_eigsh(
     """
     n = L.shape[0]
     v0 = np.linspace(1.0, 2.0, n)  # deterministic start: the same spectrum every run
-    coo = M.tocoo() if sp.issparse(M) else None
-    diagonal = coo is not None and coo.nnz == n and bool((coo.row == coo.col).all())
+    diag = mass_diagonal(M)
     with single_threaded_blas():
-        if diagonal:
-            d = np.sqrt(M.diagonal())  # > 0: rows without mass are left out by the callers
+        if diag is not None:
+            d = np.sqrt(diag)  # > 0: rows without mass are left out by the callers
             op = sla.LinearOperator((n, n), matvec=lambda y: d * solve(d * y), dtype=np.float64)
             A = sla.LinearOperator(
                 (n, n), matvec=lambda y: np.asarray(L @ (y / d)) / d, dtype=np.float64
