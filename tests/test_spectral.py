@@ -314,7 +314,7 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
 
     monkeypatch.setattr(eigsh, "block_eigsh", block)
     monkeypatch.setattr(eigsh, "arpack_eigsh", arpack)
-    k = eigsh.ARPACK_MAX_K + 6  # above ARPACK's crossover
+    k = max(eigsh.ARPACK_MAX_K, eigsh.ARPACK_MAX_KN // verts.shape[0]) + 6  # above ARPACK's
     ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, k - 1))
     evals, _ = tc.laplacian_eigs(verts, faces, k=k)
     assert calls == ["block"]
@@ -414,7 +414,9 @@ def test_tets_and_several_components_keep_the_block_solver() -> None:
     assert eigsh.choose_method(verts.shape[0], 16, L._nnz() / verts.shape[0]) == "block"
     assert eigsh.choose_method(3000, 16, 7.0, components=2) == "block"
     assert eigsh.choose_method(3000, 16, 7.0) == "arpack"
-    assert eigsh.choose_method(3000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
+    assert eigsh.choose_method(20_000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
+    assert eigsh.choose_method(1500, 64, 7.0) == "arpack"  # small: k n <= ARPACK_MAX_KN
+    assert eigsh.choose_method(1500, 96, 7.0) == "block"
     assert eigsh.choose_method(eigsh.ARPACK_MAX_N + 1, 16, 7.0) == "block"
     assert eigsh.choose_method(400, 16, 7.0) == "dense"
     pairs = tc.laplacian_eigs(verts, tets, k=16)

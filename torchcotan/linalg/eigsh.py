@@ -6,7 +6,8 @@ their size, are solved densely (LAPACK). Otherwise ``L - sigma M``, with a small
 is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
 ``(L - sigma M)^{-1} M`` with that factor:
 
-- few pairs (k <= ``ARPACK_MAX_K``) of a small (n <= ``ARPACK_MAX_N``), sparse pencil (at most
+- few pairs (k <= ``ARPACK_MAX_K``, or k n <= ``ARPACK_MAX_KN``) of a small (n <=
+  ``ARPACK_MAX_N``), sparse pencil (at most
   ``ARPACK_MAX_ROW`` entries per row of L: surfaces and curves, whose factors fill in little) on
   one connected component:
   ARPACK, one right-hand side per solve, two to three times faster there than the block
@@ -51,8 +52,17 @@ from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 # much as ARPACK saves (5k tets, k = 16: 0.105 s against 0.101 s), so they keep the block solver.
 # So do larger surfaces, whose LDL^T grows faster than ARPACK's gain: compute_operators at k = 16
 # on 50k and 100k vertices took the same time either way (1.1 s, 3.0 s).
+# Once ARPACK ran on the standard problem of a diagonal M (no M products), its crossover with
+# the block solver moved up on small surfaces, where the block solver's per-step Python cost
+# weighs most (compute_operators without gradients, one thread, ARPACK with its check against
+# the block solver): n = 1000, k = 96: 48 ms against 57 ms, k = 128: 106 against 99;
+# SHREC07 (n = 1500), k = 64: 45 against 54, k = 96: 78 against 76; n = 3000, k = 48: 71
+# against 73, k = 64: 110 against 85; n = 5000, k = 16: 65 against 77, k = 32: 99 against 94;
+# n = 20k, k = 16: 285 against 307, k = 32: 436 against 403. So ARPACK up to k = 24, or
+# further while k n <= 120k.
 DENSE_LIMIT = 500
 ARPACK_MAX_K = 24
+ARPACK_MAX_KN = 120_000
 ARPACK_MAX_N = 20_000
 ARPACK_MAX_ROW = 10.0  # mean entries per row of L (diagonal included)
 INERTIA_MARGIN = 1e-4  # tau = lambda_k (1 + margin): the window where a near-multiple counts
@@ -91,7 +101,7 @@ def choose_method(n: int, k: int, row_entries: float = 7.0, components: int = 1)
     (see the crossovers above)."""
     if n <= DENSE_LIMIT or 4 * k >= n or k >= n - 1:
         return "dense"
-    small = n <= ARPACK_MAX_N and 2 <= k <= ARPACK_MAX_K
+    small = n <= ARPACK_MAX_N and 2 <= k <= max(ARPACK_MAX_K, ARPACK_MAX_KN // max(n, 1))
     if small and row_entries <= ARPACK_MAX_ROW and components == 1:
         return "arpack"
     return "block"
