@@ -111,8 +111,9 @@ def quality(L: Any, M: Any, evals: np.ndarray, evecs: np.ndarray) -> tuple[float
     """(relative residual, M-orthonormality error) of eigenpairs (see ``SolveInfo``)."""
     if evecs.size == 0:
         return 0.0, 0.0
+    diag = mass_diagonal(M) if sp.issparse(M) else None
     with single_threaded_blas():  # as the solvers: threads waiting for a busy core cost 3-8x
-        MX = np.asarray(M @ evecs)
+        MX = diag[:, None] * evecs if diag is not None else np.asarray(M @ evecs)
         R = np.asarray(L @ evecs) - MX * evals[None, :]
         scale = float(abs(L).max()) * np.abs(evecs).max(axis=0)
         res = float((np.abs(R).max(axis=0) / np.maximum(scale, np.finfo(float).tiny)).max())
