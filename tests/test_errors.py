@@ -48,6 +48,19 @@ def test_n_greater_than_m() -> None:
         tc.cotan_laplacian(torch.rand(4, 2), TET)
 
 
+def test_compute_operators_checks_its_inputs_first() -> None:
+    verts, faces = torch.rand(4, 3, dtype=torch.float64), torch.tensor([[0, 1, 2], [0, 2, 3]])
+    with pytest.raises(TypeError, match=r"verts must be a torch.Tensor, got ndarray"):
+        tc.compute_operators(verts.numpy(), faces, k=2)
+    with pytest.raises(TypeError, match=r"simplices must be a torch.Tensor .*got ndarray"):
+        tc.compute_operators(verts, faces.numpy(), k=2)
+    for robust in (False, True):  # the robust path would give every vertex its isolated value
+        with pytest.raises(ValueError, match=r"at least one simplex, got shape \(0, 3\)"):
+            tc.compute_operators(verts, faces[:0], k=2, robust=robust)
+    with pytest.raises(ValueError, match=r"n = 319, verts have m = 3 .*shape \(S, n \+ 1\)"):
+        tc.compute_operators(verts, torch.zeros(2, 320, dtype=torch.int64), k=2)
+
+
 def test_verts_must_be_floating_tensor() -> None:
     with pytest.raises(TypeError, match=r"verts must have a floating dtype .*got torch.int64"):
         tc.cotan_laplacian(torch.ones(4, 3, dtype=torch.int64), TET)

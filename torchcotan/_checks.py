@@ -68,6 +68,7 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
     if n > m:
         raise ValueError(
             f"an n-simplex needs ambient dimension m >= n: simplices have n = {n}, {name} have m = {m}"
+            " (simplices are rows of n + 1 vertex indices, shape (S, n + 1))"
         )
     if verts.numel() and not bool(torch.isfinite(verts).all()):
         raise ValueError(f"{name} must be finite, got NaN or Inf coordinates")

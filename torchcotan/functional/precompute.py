@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .._checks import check_mass_kind
+from .._checks import check_mass_kind, check_simplices
 from ..linalg.pattern import SparsityPattern
 from ..operators import Operators
 from ..simplex_mesh import SimplexMesh
@@ -102,6 +102,14 @@ def compute_operators(
         ``Operators`` on the device and with the dtype of verts (their ``simplices`` are the
         input's, as int64).
     """
+    simplices = check_simplices(simplices)
+    if not isinstance(verts, Tensor):
+        raise TypeError(f"verts must be a torch.Tensor, got {type(verts).__name__}")
+    if simplices.shape[0] == 0:
+        raise ValueError(
+            f"simplices must hold at least one simplex, got shape {tuple(simplices.shape)}: a "
+            "mesh without simplices has no operators"
+        )
     check_mass_kind(kind)
     if robust and kind != "lumped":
         raise ValueError(f'robust=True uses lumped masses: kind must be "lumped", got {kind!r}')
