@@ -144,7 +144,9 @@ def test_block_errors() -> None:
     block = DiffusionNetBlock(3).double()
     with pytest.raises(ValueError, match=r"x must have shape \(V, 3\).*got \(\d+, 4\)"):
         block(_x(ops.num_verts, 4), ops)
-    with pytest.raises(TypeError, match=r"x must be a floating point tensor, got torch.int64"):
+    with pytest.raises(
+        TypeError, match=r"x must be a floating point torch.Tensor, got torch.int64"
+    ):
         block(torch.zeros(ops.num_verts, 3, dtype=torch.int64), ops)
     with pytest.raises(ValueError, match=r"packed x must have shape"):
         block(_x(ops.num_verts, 3), [ops, ops])

@@ -128,6 +128,12 @@ def test_errors_name_the_argument() -> None:
     net = tc.nn.DiffusionNet(3, 2, C_width=4, N_block=1)
     with pytest.raises(ValueError, match=r"x must have shape \(16, 3\)"):
         net(torch.zeros(15, 3), ops.to(dtype=torch.float32))
+    with pytest.raises(
+        TypeError, match=r"x must be a floating point torch.Tensor, got torch.int64"
+    ):
+        net(torch.zeros(16, 3, dtype=torch.int64), ops.to(dtype=torch.float32))
+    with pytest.raises(TypeError, match=r"x must be a floating point torch.Tensor, got ndarray"):
+        net(np.zeros((16, 3), dtype=np.float32), ops.to(dtype=torch.float32))  # type: ignore[arg-type]
     with pytest.raises(TypeError, match=r"ops must be Operators, PackedOperators"):
         net(torch.zeros(16, 3), "ops")  # type: ignore[arg-type]
     bare = tc.compute_operators(verts, tris, k=6, gradients=False).to(dtype=torch.float32)

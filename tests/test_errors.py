@@ -61,6 +61,32 @@ def test_compute_operators_checks_its_inputs_first() -> None:
         tc.compute_operators(verts, torch.zeros(2, 320, dtype=torch.int64), k=2)
 
 
+def test_signatures_and_layers_check_their_tensors() -> None:
+    verts, tris = kuhn_mesh(2, k=3)
+    ops = tc.compute_operators(verts, tris, k=6)
+    evals, evecs = ops.evals, ops.evecs
+    for fn in (tc.heat_kernel_signature, tc.wave_kernel_signature):
+        with pytest.raises(TypeError, match=r"evals must be a floating point torch.Tensor, got nd"):
+            fn(evals.numpy(), evecs)
+        with pytest.raises(
+            TypeError, match=r"evecs must be a floating point torch.Tensor, got torch.int64"
+        ):
+            fn(evals, evecs.long())
+        with pytest.raises(
+            ValueError, match=r"shapes \(k,\) and \(V, k\), got \(6,\) and \(16, 5\)"
+        ):
+            fn(evals, evecs[:, :5])
+    with pytest.raises(TypeError, match=r"times must be an int or a 1-D torch.Tensor, got list"):
+        tc.heat_kernel_signature(evals, evecs, [0.1, 1.0])  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"energies must be a 1-D floating point tensor"):
+        tc.wave_kernel_signature(evals, evecs, torch.tensor([1, 2]))
+    layer = tc.nn.LearnedDiffusion(3)
+    with pytest.raises(
+        TypeError, match=r"x must be a floating point torch.Tensor, got torch.int64"
+    ):
+        layer(torch.zeros(16, 3, dtype=torch.int64), ops)
+
+
 def test_verts_must_be_floating_tensor() -> None:
     with pytest.raises(TypeError, match=r"verts must have a floating dtype .*got torch.int64"):
         tc.cotan_laplacian(torch.ones(4, 3, dtype=torch.int64), TET)

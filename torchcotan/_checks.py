@@ -132,3 +132,33 @@ def check_mass_kind(kind: Any, n: int | None = None) -> str:
             'where the mesh is not Delaunay; use kind="lumped" or "full"'
         )
     return str(kind)
+
+
+def check_floating(x: Any, name: str = "x") -> Tensor:
+    """x must be a floating point torch.Tensor (float32, float64, ...); returns it."""
+    if not isinstance(x, Tensor) or not x.is_floating_point():
+        got = x.dtype if isinstance(x, Tensor) else type(x).__name__
+        raise TypeError(f"{name} must be a floating point torch.Tensor, got {got}")
+    return x
+
+
+def check_eigenpairs(evals: Any, evecs: Any) -> None:
+    """evals (k,) and evecs (V, k), floating point tensors."""
+    check_floating(evals, "evals")
+    check_floating(evecs, "evecs")
+    if evals.ndim != 1 or evecs.ndim != 2 or evecs.shape[1] != evals.shape[0]:
+        raise ValueError(
+            "evals and evecs must have shapes (k,) and (V, k), got "
+            f"{tuple(evals.shape)} and {tuple(evecs.shape)}"
+        )
+
+
+def check_count_or_tensor(value: Any, name: str) -> None:
+    """value must be an int (a count) or a 1-D floating point tensor."""
+    if isinstance(value, bool) or not isinstance(value, int | Tensor):
+        raise TypeError(f"{name} must be an int or a 1-D torch.Tensor, got {type(value).__name__}")
+    if isinstance(value, Tensor) and (value.ndim != 1 or not value.is_floating_point()):
+        raise ValueError(
+            f"{name} must be a 1-D floating point tensor, got {value.dtype} of shape "
+            f"{tuple(value.shape)}"
+        )

@@ -8,6 +8,8 @@ import math
 import torch
 from torch import Tensor
 
+from .._checks import check_count_or_tensor, check_eigenpairs
+
 
 def positive_eigenvalues(evals: Tensor) -> Tensor:
     """(k,) bool: the eigenvalues above ``1e-8 max |lambda|`` (the others count as zero)."""
@@ -80,6 +82,8 @@ def heat_kernel_signature(
     Returns:
         (V, T) signatures, differentiable w.r.t. evals and evecs.
     """
+    check_eigenpairs(evals, evecs)
+    check_count_or_tensor(times, "times")
     t = default_times(evals, times) if isinstance(times, int) else times.to(evals)
     decay = heat_decay(evals, t)  # (k, T)
     hks = (evecs * evecs) @ decay
@@ -108,6 +112,8 @@ def wave_kernel_signature(
     Returns:
         (V, E) signatures, differentiable w.r.t. evals and evecs.
     """
+    check_eigenpairs(evals, evecs)
+    check_count_or_tensor(energies, "energies")
     pos = positive_eigenvalues(evals)
     if int(pos.sum()) < 1:
         raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")

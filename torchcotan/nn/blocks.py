@@ -11,6 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from .._checks import check_floating
 from ..functional.gradients import apply_vertex_gradient
 from ..operators import Operators, PackedOperators, pack_operators
 from .diffusion import LearnedDiffusion
@@ -104,9 +105,7 @@ class DiffusionNetBlock(nn.Module):
         self.mlp = nn.Sequential(*layers)
 
     def forward(self, x: Tensor, ops: Operators | PackedOperators | Sequence[Operators]) -> Tensor:
-        if not isinstance(x, Tensor) or not x.is_floating_point():
-            got = x.dtype if isinstance(x, Tensor) else type(x).__name__
-            raise TypeError(f"x must be a floating point tensor, got {got}")
+        check_floating(x, "x")
         if x.ndim not in (2, 3) or x.shape[-1] != self.C_width:
             raise ValueError(
                 f"x must have shape (V, {self.C_width}), (B, V, {self.C_width}) or packed "

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from .._checks import check_floating
 from ..functional.diffusion import _METHODS, diffuse
 from ..operators import Operators, PackedOperators, pack_operators
 
@@ -58,6 +59,7 @@ class LearnedDiffusion(nn.Module):
         return self.log_time.exp()
 
     def forward(self, x: Tensor, ops: Operators | PackedOperators | Sequence[Operators]) -> Tensor:
+        check_floating(x, "x")
         if x.shape[-1] != self.channels:
             raise ValueError(
                 f"x must have {self.channels} channels (last dim), got {tuple(x.shape)}"

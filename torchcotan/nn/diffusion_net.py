@@ -7,6 +7,7 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
+from .._checks import check_floating
 from ..operators import Operators, PackedOperators, pack_operators
 from .blocks import DiffusionNetBlock, global_pool
 
@@ -94,8 +95,9 @@ class DiffusionNet(nn.Module):
             raise TypeError(
                 f"ops must be Operators, PackedOperators or a sequence of Operators, got {type(ops).__name__}"
             )
-        if not isinstance(x, Tensor) or x.ndim != 2 or x.shape != (ops.num_verts, self.C_in):
-            got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+        check_floating(x, "x")
+        if x.ndim != 2 or x.shape != (ops.num_verts, self.C_in):
+            got = tuple(x.shape)
             raise ValueError(
                 f"x must have shape ({ops.num_verts}, {self.C_in}) (vertices of ops, C_in), got {got}"
             )
