@@ -17,8 +17,10 @@ of a tet), and ``outputs_at="faces"`` gives one output per simplex.
    dropped faces take the prediction of the nearest kept face), is centred and scaled to unit
    area; its
    ``Operators`` (with the gradient operator) come from ``torchcotan.compute_operators`` through
-   the user cache; the features per vertex are log HKS at fixed times, log WKS and two rigid-motion
-   invariant extrinsic features: nothing depends on the mesh's orientation or position.
+   the user cache; the features per vertex are log HKS at fixed times, log WKS, two rigid-motion
+   invariant extrinsic features and local shape features (``shape``: the principal axes of the
+   mesh within four radii; ``--no-shape`` leaves them out): nothing depends on the mesh's
+   orientation or position.
 2. ``model``: ``PartSegmenter``, one DiffusionNet trunk (``outputs_at="faces"``, spatial gradient
    features) whose outputs hold the parts of every category; a mesh uses its category's slice.
 3. ``training``: Adam with cosine decay on packed batches; the loss is the area-weighted cross

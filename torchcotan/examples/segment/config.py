@@ -24,6 +24,11 @@ class SegConfig:
         True,
         "add two rigid-motion invariant features: log distance to the centroid and log |mean curvature normal| (volumes: log distance to the boundary)",
     )
+    shape: bool = _opt(
+        True,
+        "add local shape features: the principal axes of the mesh within 4 radii of every vertex "
+        "(rigid-motion invariant; see segment.shape); models saved before the option had none",
+    )
     robust: bool = _opt(
         True,
         "robust operators (mollification, tufted cover, intrinsic Delaunay) on every face as given; "

@@ -24,6 +24,7 @@ from ..classify.preprocess import extrinsic_features
 from ..classify.runtime import progress_bar
 from .config import SegConfig
 from .data import read_face_labels, seg_path
+from .shape import local_shape_features
 
 SLIVER_AREA = 1e-8  # faces below this fraction of the mean face area are left to their neighbours
 PIECE_AREA = 2e-3  # so are pieces below this fraction of the total area
@@ -49,8 +50,9 @@ class SegSample:
 
 def vertex_features(verts: Tensor, faces: Tensor, ops: tc.Operators, config: SegConfig) -> Tensor:
     """(V, F) float32: log HKS at fixed times on the unit-area (unit-volume) mesh, log WKS (scale
-    invariant), and the two rigid-motion invariant extrinsic features (``config``; see
-    ``classify.preprocess.extrinsic_features``)."""
+    invariant), the two rigid-motion invariant extrinsic features (``config``; see
+    ``classify.preprocess.extrinsic_features``) and the local shape features
+    (``shape.local_shape_features``)."""
     times = torch.logspace(
         math.log10(config.hks_t_min), math.log10(config.hks_t_max), config.hks, dtype=verts.dtype
     )
@@ -60,6 +62,8 @@ def vertex_features(verts: Tensor, faces: Tensor, ops: tc.Operators, config: Seg
         parts.append(wks.clamp_min(1e-12).log())
     if config.extrinsic:
         parts.append(extrinsic_features(verts, faces, ops))
+    if config.shape:
+        parts.append(local_shape_features(verts, ops.mass).to(verts.dtype))
     features = torch.cat(parts, 1)
     if not bool(torch.isfinite(features).all()):
         raise ValueError("non-finite features")

@@ -194,6 +194,7 @@ def load_model(
     known = {f.name for f in fields(SegConfig)}
     stored = {k: v for k, v in ckpt["config"].items() if k in known}
     stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes
+    stored.setdefault("shape", False)  # and had no local shape features
     config = SegConfig(**stored)
     parts: dict[str, list[str]] = ckpt["parts"]
     net = PartSegmenter(
