@@ -7,9 +7,8 @@ is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
 ``(L - sigma M)^{-1} M`` with that factor:
 
 - few pairs (k <= ``ARPACK_MAX_K``, or k n <= ``ARPACK_MAX_KN``) of a small (n <=
-  ``ARPACK_MAX_N``), sparse pencil (at most
-  ``ARPACK_MAX_ROW`` entries per row of L: surfaces and curves, whose factors fill in little) on
-  one connected component:
+  ``ARPACK_MAX_N``), sparse pencil (at most ``ARPACK_MAX_ROW`` entries per row of L: surfaces
+  and curves, whose factors fill in little) on one connected component:
   ARPACK, one right-hand side per solve, two to three times faster there than the block
   solver. Single-vector Lanczos can miss copies of an eigenvalue of exact multiplicity
   (symmetric meshes), so its result is checked by Sylvester's law of inertia: the number of
@@ -289,10 +288,10 @@ def arpack_eigsh(
 ) -> tuple[np.ndarray, np.ndarray]:
     """ARPACK shift-invert Lanczos, ``solve`` applying ``(L - sigma M)^{-1}``.
 
-    A diagonal M (lumped masses, also when stored on L's pattern) is taken into the operator: with ``D = M^{1/2}`` the pencil is
-    the standard problem of ``D^{-1} L D^{-1}``, whose shift-invert operator is ``D (L - sigma
-    M)^{-1} D`` and whose eigenvectors y give ``x = D^{-1} y`` (M-orthonormal as the y are
-    orthonormal). ARPACK then asks for no products with M: on small meshes those, one Python
+    A diagonal M (lumped masses, also when stored on L's pattern) is taken into the operator:
+    with ``D = M^{1/2}`` the pencil is the standard problem of ``D^{-1} L D^{-1}``, whose
+    shift-invert operator is ``D (L - sigma M)^{-1} D`` and whose eigenvectors y give
+    ``x = D^{-1} y`` (M-orthonormal as the y are orthonormal). ARPACK then asks for no products with M: on small meshes those, one Python
     round trip each, cost as much as the solves.
     """
     n = L.shape[0]
