@@ -44,10 +44,10 @@ from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 # k = 128: 0.155 s against 0.229 s with its large-mesh default of 4 k + 96, whose Ritz steps cost
 # more than they save there). ARPACK is faster for small k (0.010 s against 0.024 s at n = 1500,
 # k = 16) but can miss copies of multiple eigenvalues (symmetric meshes): it runs only where an
-# inertia count checks it. ARPACK's crossover, measured the same way (one thread, its time with the inertia check against
-# the block solver's): at n = 1500 (SHREC07), k = 16: 9.6 ms against 16 ms; a 20k-vertex surface,
-# k = 16: 0.18 s against 0.28 s; k = 32: 0.36 s against 0.38 s (a wash); k = 64: ARPACK 1.5x
-# slower. Tets (about 15 entries per row of L) fill in more: their LDL^T for the check costs as
+# inertia count checks it. ARPACK's crossover, measured the same way (one thread, its time with
+# the inertia check against the block solver's): at n = 1500 (SHREC07), k = 16: 9.6 ms against
+# 16 ms; a 20k-vertex surface, k = 16: 0.18 s against 0.28 s; k = 32: 0.36 s against 0.38 s (a
+# wash); k = 64: ARPACK 1.5x slower. Tets (about 15 entries per row of L) fill in more: their LDL^T for the check costs as
 # much as ARPACK saves (5k tets, k = 16: 0.105 s against 0.101 s), so they keep the block solver.
 # So do larger surfaces, whose LDL^T grows faster than ARPACK's gain: compute_operators at k = 16
 # on 50k and 100k vertices took the same time either way (1.1 s, 3.0 s).
@@ -291,8 +291,9 @@ def arpack_eigsh(
     A diagonal M (lumped masses, also when stored on L's pattern) is taken into the operator:
     with ``D = M^{1/2}`` the pencil is the standard problem of ``D^{-1} L D^{-1}``, whose
     shift-invert operator is ``D (L - sigma M)^{-1} D`` and whose eigenvectors y give
-    ``x = D^{-1} y`` (M-orthonormal as the y are orthonormal). ARPACK then asks for no products with M: on small meshes those, one Python
-    round trip each, cost as much as the solves.
+    ``x = D^{-1} y`` (M-orthonormal as the y are orthonormal). ARPACK then asks for no
+    products with M: on small meshes those, one Python round trip each, cost as much as the
+    solves.
     """
     n = L.shape[0]
     v0 = np.linspace(1.0, 2.0, n)  # deterministic start: the same spectrum every run
