@@ -8,7 +8,11 @@ import torch
 from conftest import kuhn_mesh, load, random_simplices
 
 import torchcotan as tc
-from torchcotan.functional.gradients import vertex_frames, vertex_gradient_values
+from torchcotan.functional.gradients import (
+    apply_vertex_gradient,
+    vertex_frames,
+    vertex_gradient_values,
+)
 from torchcotan.kernels import _numba_simplex as nbk
 from torchcotan.kernels import numba_cpu
 from torchcotan.kernels.edges import degeneracy_tol
@@ -33,9 +37,13 @@ def _everything(verts: torch.Tensor, simplices: torch.Tensor) -> list[torch.Tens
         # isolated simplices are only defined up to rounding)
         vertex_gradient_values(verts, mesh, frames=_frames_once(verts, mesh)),
     ]
+    # the gradient operator applied to a field, differentiable in both (all three CSR kernels)
+    values = vertex_gradient_values(v, mesh, frames=_frames_once(verts, mesh))
+    Xr = (X * X[:, :1] + 0.5).requires_grad_(True)
+    out.append(apply_vertex_gradient(mesh.pattern, values, Xr))
     loss = sum((o * o).sum() for o in out) + mesh.dirichlet_energy(v, X)
-    (grad,) = torch.autograd.grad(loss, v)
-    return [o.detach() for o in out] + [grad]
+    grad, gX = torch.autograd.grad(loss, (v, Xr))
+    return [o.detach() for o in out] + [grad, gX]
 
 
 @pytest.mark.parametrize(

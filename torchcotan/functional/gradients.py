@@ -266,7 +266,7 @@ def _local_positions(mesh: SimplexMesh) -> Tensor:
 def apply_vertex_gradient(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:
     """``(V, d, C)`` per-vertex gradients of X (V, C) from the operator's values (d, nnz).
 
-    d CSR products on the pattern (``SparsityPattern.matmul``); differentiable w.r.t. values
-    and X.
+    One pass over the pattern for all d components (``SparsityPattern.gradient_matmul``), the
+    output contiguous; differentiable w.r.t. values and X.
     """
-    return pattern.matmul(values.to(X.dtype), X).permute(1, 0, 2)
+    return pattern.gradient_matmul(values.to(X.dtype), X)

@@ -23,6 +23,12 @@ tol, wbar)``
 ``row_layout(edges, edge_ptr, V)``                          ``RowLayout`` of the CSR pattern
 ``assemble(layout, edges, off, diag, sign)``                (B, nnz) coalesced values
 ``csr_matmul(layout, values, X)``                           (V, C) = A X
+``csr_matmul_multi(layout, values, X)``                     (V, d, C): ``[:, k] = A_k X`` for
+                                                            values (d, nnz), one pass
+``csr_matmul_multi_t(layout, tpos, values, G)``             (V, C) = sum_k A_k^T G[:, k], G
+                                                            (V, d, C), ``tpos`` the transpose
+                                                            positions
+``csr_sampled_dots(layout, G, X)``                          (d, nnz): G[i, k] . X[j] per entry
 ``vertex_gradient(verts, simplices, frames, scale,          (d, nnz) values of the vertex
 positions, nnz, tol)``                                      gradient operator, verts (V, m)
                                                             (``functional.gradients``)

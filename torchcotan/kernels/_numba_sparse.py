@@ -181,3 +181,59 @@ def csr_matmul(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
             j = col[t]
             for c in range(C):
                 out[i, c] += a * X[j, c]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def csr_matmul_multi(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
+    """out (V, d, C): out[:, k] = A_k X for the d CSR matrices (row_ptr, col, values[k]) of one
+    pattern, in one pass over it (each row of X is read once for all k)."""
+    V = row_ptr.shape[0] - 1
+    d = values.shape[0]
+    C = X.shape[1]
+    for i in nb.prange(V):
+        for k in range(d):
+            for c in range(C):
+                out[i, k, c] = 0.0
+        for t in range(row_ptr[i], row_ptr[i + 1]):
+            j = col[t]
+            for k in range(d):
+                a = values[k, t]
+                for c in range(C):
+                    out[i, k, c] += a * X[j, c]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def csr_matmul_multi_t(row_ptr, col, tpos, values, G, out):  # type: ignore[no-untyped-def]
+    """out (V, C) = sum_k A_k^T G[:, k] for the d CSR matrices (row_ptr, col, values[k]) of one
+    structurally symmetric pattern and G (V, d, C): the adjoint of ``csr_matmul_multi``.
+    ``tpos[t]`` is the position of the transposed entry of entry t."""
+    V = row_ptr.shape[0] - 1
+    d = values.shape[0]
+    C = G.shape[2]
+    for i in nb.prange(V):
+        for c in range(C):
+            out[i, c] = 0.0
+        for t in range(row_ptr[i], row_ptr[i + 1]):
+            j = col[t]
+            s = tpos[t]
+            for k in range(d):
+                a = values[k, s]
+                for c in range(C):
+                    out[i, c] += a * G[j, k, c]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def csr_sampled_dots(row_ptr, col, G, X, out):  # type: ignore[no-untyped-def]
+    """out (d, nnz): out[k, t] = G[i, k] . X[j] for every entry t = (i, j) of the pattern, with
+    G (V, d, C) and X (V, C): the gradient of ``csr_matmul_multi`` for its values."""
+    V = row_ptr.shape[0] - 1
+    d = G.shape[1]
+    C = X.shape[1]
+    for i in nb.prange(V):
+        for t in range(row_ptr[i], row_ptr[i + 1]):
+            j = col[t]
+            for k in range(d):
+                acc = 0.0
+                for c in range(C):
+                    acc += G[i, k, c] * X[j, c]
+                out[k, t] = acc

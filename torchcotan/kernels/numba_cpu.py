@@ -238,6 +238,36 @@ def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
     return torch.from_numpy(y)
 
 
+def csr_matmul_multi(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
+    vals = _np(values)
+    x = _np(X.to(values.dtype))
+    y = np.empty((x.shape[0], vals.shape[0], x.shape[1]), dtype=vals.dtype)
+    with _threads():
+        kernel = _pick(nbs.csr_matmul_multi, vals.size * max(1, x.shape[1]) // 16)
+        kernel(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
+    return torch.from_numpy(y)
+
+
+def csr_matmul_multi_t(layout: RowLayout, tpos: Tensor, values: Tensor, G: Tensor) -> Tensor:
+    vals = _np(values)
+    g = _np(G.to(values.dtype))
+    y = np.empty((g.shape[0], g.shape[2]), dtype=vals.dtype)
+    with _threads():
+        kernel = _pick(nbs.csr_matmul_multi_t, vals.size * max(1, g.shape[2]) // 16)
+        kernel(_np(layout.row_ptr), _np(layout.cols), _np(tpos), vals, g, y)
+    return torch.from_numpy(y)
+
+
+def csr_sampled_dots(layout: RowLayout, G: Tensor, X: Tensor) -> Tensor:
+    g = _np(G)
+    x = _np(X.to(G.dtype))
+    y = np.empty((g.shape[1], layout.cols.shape[0]), dtype=g.dtype)
+    with _threads():
+        kernel = _pick(nbs.csr_sampled_dots, y.size * max(1, x.shape[1]) // 16)
+        kernel(_np(layout.row_ptr), _np(layout.cols), g, x, y)
+    return torch.from_numpy(y)
+
+
 def vertex_gradient(
     verts: Tensor,
     simplices: Tensor,

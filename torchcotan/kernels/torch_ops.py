@@ -298,6 +298,30 @@ def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
     return A @ X.to(values.dtype)
 
 
+def csr_matmul_multi(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
+    return torch.stack([csr_matmul(layout, v, X) for v in values], 1)
+
+
+def csr_matmul_multi_t(layout: RowLayout, tpos: Tensor, values: Tensor, G: Tensor) -> Tensor:
+    transposed = values[:, tpos.to(values.device)]
+    out = csr_matmul(layout, transposed[0], G[:, 0].contiguous())
+    for k in range(1, values.shape[0]):
+        out = out + csr_matmul(layout, transposed[k], G[:, k].contiguous())
+    return out
+
+
+def csr_sampled_dots(layout: RowLayout, G: Tensor, X: Tensor) -> Tensor:
+    cols = layout.cols.to(G.device)
+    rows = torch.repeat_interleave(
+        torch.arange(G.shape[0], device=G.device), layout.row_ptr.to(G.device).diff()
+    )
+    return (
+        (G.index_select(0, rows) * X.to(G.dtype).index_select(0, cols)[:, None])
+        .sum(-1)
+        .T.contiguous()
+    )
+
+
 def assemble_vertex_gradient(
     g: Tensor, simplices: Tensor, frames: Tensor, scale: Tensor, positions: Tensor, nnz: int
 ) -> Tensor:

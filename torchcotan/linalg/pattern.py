@@ -139,19 +139,25 @@ class SparsityPattern:
         ``values_bar_p = ybar_row(p) . x_col(p)``.
         """
         xs = x if x.ndim == 2 else x[:, None]
-        y = _PatternMatmul.apply(values[None], xs, self)[0]
+        y = _PatternMatmul.apply(values[None], xs, self)[:, 0]
         return y if x.ndim == 2 else y[:, 0]
 
     def matmul(self, values: Tensor, X: Tensor) -> Tensor:
         """``A_c X`` for d matrices on this pattern at once: values (d, nnz), X (V, C) -> (d, V, C);
-        differentiable as ``matvec``."""
+        differentiable as ``matvec``. A permuted view of ``gradient_matmul``."""
+        return self.gradient_matmul(values, X).permute(1, 0, 2)
+
+    def gradient_matmul(self, values: Tensor, X: Tensor) -> Tensor:
+        """``matmul`` with the output laid out (V, d, C) (contiguous): ``out[:, c] = A_c X``, in
+        one pass over the pattern for all d matrices; differentiable as ``matvec``."""
         if values.ndim != 2 or values.shape[1] != self.nnz:
             raise ValueError(
                 f"values must have shape (d, {self.nnz}) for this pattern, got {tuple(values.shape)}"
             )
         if X.ndim != 2 or X.shape[0] != self.num_verts:
             raise ValueError(f"X must have shape ({self.num_verts}, C), got {tuple(X.shape)}")
-        return _PatternMatmul.apply(values, X, self)
+        out: Tensor = _PatternMatmul.apply(values, X, self)
+        return out
 
     def edge_positions(self, edges: Tensor) -> tuple[Tensor, Tensor]:
         """The positions (upper, lower) among the nnz values of the entries (lo, hi) and
@@ -293,37 +299,30 @@ class _Assemble(torch.autograd.Function):
 
 
 class _PatternMatmul(torch.autograd.Function):
-    """Y_c = A_c X for values (d, nnz) on a pattern, X (V, C): (d, V, C), by CSR products."""
+    """Y[:, c] = A_c X for values (d, nnz) on a pattern, X (V, C): (V, d, C), one CSR pass."""
 
     @staticmethod
     def forward(ctx: FunctionCtx, values: Tensor, X: Tensor, pattern: SparsityPattern) -> Tensor:
         ctx.save_for_backward(values, X)
         ctx.pattern = pattern  # type: ignore[attr-defined]
-        return _csr_products(pattern, values.detach(), X.detach())
+        layout = pattern.layout_on(values.device)
+        return _backend.select(values).csr_matmul_multi(layout, values.detach().contiguous(), X)
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
         values, X = ctx.saved_tensors
         p = ctx.pattern
+        layout = p.layout_on(values.device)
+        kernels = _backend.select(values)
+        gY = gY.to(values.dtype).contiguous()
         gvals = gX = None
         if ctx.needs_input_grad[1]:
-            gX = _csr_products(p, values[:, p.transpose_positions], gY).sum(0).to(X.dtype)
+            tpos = p.transpose_positions
+            gX = kernels.csr_matmul_multi_t(layout, tpos, values.contiguous(), gY).to(X.dtype)
         if ctx.needs_input_grad[0]:
-            rows, cols = p.indices
-            gvals = (gY.index_select(1, rows) * X.index_select(0, cols)[None]).sum(-1)
+            gvals = kernels.csr_sampled_dots(layout, gY, X)
         return gvals, gX, None
-
-
-def _csr_products(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:
-    """(d, V, C): the CSR product of every row of values (d, nnz) with X (V, C) or (d, V, C)."""
-    layout = pattern.layout_on(values.device)
-    kernels = _backend.select(values)
-    out = []
-    for c in range(values.shape[0]):
-        x = X[c] if X.ndim == 3 else X
-        out.append(kernels.csr_matmul(layout, values[c].contiguous(), x.to(values.dtype)))
-    return torch.stack(out)
 
 
 class _LaplacianMatmul(torch.autograd.Function):

@@ -14,6 +14,7 @@ from torch import Tensor, nn
 from .._checks import check_floating
 from ..functional.gradients import apply_vertex_gradient
 from ..operators import Operators, PackedOperators, pack_operators
+from ._mlp import dropout_keep, mini_mlp
 from .diffusion import LearnedDiffusion
 from .gradient_features import SpatialGradientFeatures
 
@@ -21,19 +22,19 @@ POOL_MODES = ("mean", "max", "mean+max")
 
 
 class Dropout(nn.Dropout):
-    """``torch.nn.Dropout`` with the mask drawn by ``torch.rand_like``: the same computation (in
-    training, zero each entry with probability p and scale the rest by 1 / (1 - p)), about three
-    times faster on the CPU than the Bernoulli sampler ``torch.nn.functional.dropout`` uses (2.0
-    against 0.64 ms for a (1500, 64) float32 tensor here), which made dropout a fifth of a
-    DiffusionNet training step on meshes of that size."""
+    """``torch.nn.Dropout`` with the mask of ``dropout_keep``: the same computation (in training,
+    zero each entry with probability p and scale the rest by 1 / (1 - p)), with a mask drawn
+    many times faster on the CPU than by the Bernoulli sampler ``torch.nn.functional.dropout``
+    uses (1.2 ms for a (1500, 64) float32 tensor here; ``torch.rand_like`` 0.27 ms, random bits
+    for p = 0.5 0.04 ms), which made dropout a fifth of a DiffusionNet training step on meshes
+    of that size."""
 
     def forward(self, x: Tensor) -> Tensor:
         if not self.training or self.p == 0.0:
             return x
         if self.p == 1.0:
             return torch.zeros_like(x)
-        keep = torch.rand_like(x) >= self.p
-        return x * (keep.to(x.dtype) / (1.0 - self.p))
+        return x * dropout_keep(x, self.p, 1.0 / (1.0 - self.p))
 
 
 class DiffusionNetBlock(nn.Module):
@@ -117,7 +118,16 @@ class DiffusionNetBlock(nn.Module):
         parts = [x, diffused]
         if self.gradient_features is not None:
             parts.append(self._gradient_features(diffused, ops))
-        return x + self.mlp(torch.cat(parts, dim=-1))
+        return x + self._mlp(parts)
+
+    def _mlp(self, parts: list[Tensor]) -> Tensor:
+        """``self.mlp(torch.cat(parts, -1))``, run as one fused autograd Function
+        (``nn._mlp.mini_mlp``: the same layers and dropout, about half the memory and the
+        elementwise kernels of the autograd graph, and no concatenated copy)."""
+        linears = [m for m in self.mlp if isinstance(m, nn.Linear)]
+        rates = [m.p for m in self.mlp if isinstance(m, nn.Dropout) and m.training]
+        weights = [lin.weight for lin in linears]
+        return mini_mlp(parts, weights, [lin.bias for lin in linears], max(rates, default=0.0))
 
     def _gradient_features(self, h: Tensor, ops: Operators | PackedOperators) -> Tensor:
         assert self.gradient_features is not None

@@ -3,8 +3,11 @@ and to rigid motions (DiffusionNet's spatial gradient features, for any simplex 
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
+from torch.autograd.function import FunctionCtx, once_differentiable
 
 
 class SpatialGradientFeatures(nn.Module):
@@ -42,21 +45,64 @@ class SpatialGradientFeatures(nn.Module):
             raise ValueError(
                 f"grads must have shape (V, d, {self.channels}), got {tuple(grads.shape)}"
             )
+        V, d, C = grads.shape
         if complex_form:
-            if grads.shape[1] != 2:
+            if d != 2:
                 raise ValueError(
                     f"the complex form takes tangent gradients (V, 2, C), got {tuple(grads.shape)}"
                 )
-            gx, gy = grads[:, 0], grads[:, 1]
-            if self.A_im is None:
-                bx, by = self.A_re(gx), self.A_re(gy)
-            else:
-                bx = self.A_re(gx) - self.A_im(gy)
-                by = self.A_re(gy) + self.A_im(gx)
-            return torch.tanh(gx * bx + gy * by)
-        a = self.A_re(grads)
-        b = grads if self.A_im is None else self.A_im(grads)
-        return torch.tanh((a * b).sum(1))
+            A_im = None if self.A_im is None else self.A_im.weight
+            out: Tensor = _ComplexFeatures.apply(grads.reshape(V, 2 * C), self.A_re.weight, A_im)
+            return out
+        g = grads.reshape(V * d, C)
+        if self.A_im is None:
+            a, b = g @ self.A_re.weight.T, g
+        else:  # both maps in one (V d, C) x (C, 2C) product
+            ab = g @ torch.cat([self.A_re.weight, self.A_im.weight], 0).T
+            a, b = ab[:, :C], ab[:, C:]
+        return torch.tanh((a * b).view(V, d, C).sum(1))
 
     def extra_repr(self) -> str:
         return f"channels={self.channels}, with_rotations={self.with_rotations}"
+
+
+def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
+    """W (2C, 2C) with ``[b_x | b_y] = [g_x | g_y] W`` for ``b = A g``, A = A_re + i A_im acting
+    on u = g_x + i g_y: ``W = [[A_re^T, A_im^T], [-A_im^T, A_re^T]]``."""
+    Wr = A_re.T
+    Wi = torch.zeros_like(Wr) if A_im is None else A_im.T
+    return torch.cat([torch.cat([Wr, Wi], 1), torch.cat([-Wi, Wr], 1)], 0)
+
+
+class _ComplexFeatures(torch.autograd.Function):
+    """f = tanh(g_x * b_x + g_y * b_y) with [b_x | b_y] = [g_x | g_y] W: one (V, 2C) x (2C, 2C)
+    product each way and four elementwise passes, where the autograd graph of the same
+    expression runs four (V, C) x (C, C) products each way and twice the passes."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, g: Tensor, A_re: Tensor, A_im: Tensor | None) -> Tensor:
+        C = A_re.shape[0]
+        W = _complex_weight(A_re, A_im)
+        b = g @ W
+        f = g[:, :C] * b[:, :C]
+        f.addcmul_(g[:, C:], b[:, C:]).tanh_()
+        ctx.save_for_backward(g, b, f, W)
+        return f
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        g, b, f, W = ctx.saved_tensors
+        V, C = f.shape
+        dp = torch.ops.aten.tanh_backward(df, f)[:, None]  # (V, 1, C)
+        q = (g.view(V, 2, C) * dp).view(V, 2 * C)  # d(features)/d(b), per component
+        dg = None
+        if ctx.needs_input_grad[0]:
+            dg = q @ W.T
+            dg.view(V, 2, C).addcmul_(b.view(V, 2, C), dp)
+        dA_re = dA_im = None
+        if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
+            dW = g.T @ q
+            dA_re = (dW[:C, :C] + dW[C:, C:]).T
+            dA_im = (dW[:C, C:] - dW[C:, :C]).T if ctx.needs_input_grad[2] else None
+        return dg, dA_re if ctx.needs_input_grad[1] else None, dA_im

@@ -1,0 +1,138 @@
+"""The hand-written Functions of the network layers against autograd on the same expressions:
+the fused MLP, the dropout mask, the complex gradient features."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+import torch
+from torch import nn
+
+import torchcotan as tc
+from torchcotan.nn import DiffusionNetBlock
+from torchcotan.nn._mlp import dropout_keep, mini_mlp
+
+
+def _gen(seed: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(seed)
+
+
+# ----------------------------------------------------------------------------- dropout mask
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64, torch.float16, torch.bfloat16])
+@pytest.mark.parametrize("p", [0.5, 0.3])
+def test_dropout_keep_takes_two_values_at_the_rate(dtype: torch.dtype, p: float) -> None:
+    like = torch.empty(301, 67, dtype=dtype)  # not a multiple of 64 entries
+    torch.manual_seed(0)
+    keep = dropout_keep(like, p, 1.0 / (1.0 - p))
+    assert keep.shape == like.shape and keep.dtype == dtype
+    scale = torch.tensor(1.0 / (1.0 - p), dtype=dtype)
+    assert bool(((keep == 0) | (keep == scale)).all())
+    kept = float((keep != 0).double().mean())
+    sigma = math.sqrt(p * (1 - p) / like.numel())
+    assert abs(kept - (1 - p)) < 5 * sigma
+    # the default generator decides it: the same seed gives the same mask, another seed not
+    torch.manual_seed(0)
+    assert torch.equal(dropout_keep(like, p, float(scale)), keep)
+    assert not torch.equal(dropout_keep(like, p, float(scale)), keep)
+
+
+def test_dropout_keep_entries_are_independent() -> None:
+    # neighbouring entries (bits of one word for p = 0.5) are uncorrelated
+    torch.manual_seed(1)
+    keep = dropout_keep(torch.empty(4096, 64), 0.5).double() - 0.5
+    for shift in (1, 7, 8, 31, 32, 63, 64):
+        a, b = keep.view(-1)[:-shift], keep.view(-1)[shift:]
+        assert abs(float((a * b).mean()) / 0.25) < 5 / math.sqrt(a.numel())
+
+
+# ----------------------------------------------------------------------------- the fused MLP
+def _linears(sizes: tuple[int, ...], dtype: torch.dtype = torch.float64) -> list[nn.Linear]:
+    torch.manual_seed(3)
+    return [nn.Linear(a, b).to(dtype) for a, b in itertools.pairwise(sizes)]
+
+
+@pytest.mark.parametrize("sizes", [(9, 5, 4), (9, 4), (9, 6, 5, 4)], ids=["one", "none", "two"])
+def test_mini_mlp_gradcheck(sizes: tuple[int, ...]) -> None:
+    layers = _linears(sizes)
+    parts = [torch.randn(11, c, dtype=torch.float64, generator=_gen(c)) for c in (4, 2, 3)]
+    params = [t for lin in layers for t in (lin.weight, lin.bias)]
+
+    def f(*args: torch.Tensor) -> torch.Tensor:
+        xs, ps = list(args[:3]), args[3:]
+        return mini_mlp(xs, list(ps[0::2]), list(ps[1::2]), 0.0)
+
+    inputs = tuple(t.detach().requires_grad_(True) for t in (*parts, *params))
+    assert torch.autograd.gradcheck(f, inputs)
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("p", [0.5, 0.25])
+def test_mini_mlp_in_training_is_the_sequential_with_the_same_masks(
+    dtype: torch.dtype, p: float
+) -> None:
+    # the block's nn.Sequential and the fused Function draw the same masks from the same seed:
+    # outputs and every gradient agree
+    block = DiffusionNetBlock(4, (6, 5), dropout=p, with_gradient_features=True)
+    block = block.to(dtype).train()
+    x = torch.randn(3, 17, 12, dtype=dtype, generator=_gen(1))  # (B, V, 3 C) leading dims
+    parts = [x[..., :4], x[..., 4:8], x[..., 8:]]
+    grad_out = torch.randn(3, 17, 4, dtype=dtype, generator=_gen(2))
+    results = []
+    for fused in (True, False):
+        block.zero_grad()
+        inputs = [t.clone().requires_grad_(True) for t in parts]
+        torch.manual_seed(5)
+        out = block._mlp(inputs) if fused else block.mlp(torch.cat(inputs, -1))
+        out.backward(grad_out)
+        grads = [t.grad for t in inputs] + [q.grad for q in block.mlp.parameters()]
+        results.append([out.detach(), *grads])
+    tol = {"rtol": 1e-12, "atol": 1e-12} if dtype == torch.float64 else {}
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, **tol)
+    assert float((results[0][0] != 0).double().mean()) > 0.5  # the masks did act
+
+
+def test_mini_mlp_checks_the_widths() -> None:
+    layers = _linears((5, 4, 2))
+    with pytest.raises(
+        ValueError, match=r"parts of widths \[3, 1\] \(4\), the first layer takes 5"
+    ):
+        mini_mlp(
+            [torch.ones(2, 3, dtype=torch.float64), torch.ones(2, 1, dtype=torch.float64)],
+            [lin.weight for lin in layers],
+            [lin.bias for lin in layers],
+            0.0,
+        )
+
+
+def test_mini_mlp_is_once_differentiable() -> None:
+    layers = _linears((3, 4, 2))
+    x = torch.randn(5, 3, dtype=torch.float64, requires_grad=True)
+    out = mini_mlp([x], [lin.weight for lin in layers], [lin.bias for lin in layers], 0.0)
+    (g,) = torch.autograd.grad(out.square().sum(), x, create_graph=True)
+    with pytest.raises(RuntimeError, match=r"once_differentiable|twice"):
+        g.sum().backward()
+
+
+# ----------------------------------------------------------------------------- gradient features
+@pytest.mark.parametrize("rotations", [True, False])
+@pytest.mark.parametrize("complex_form", [True, False])
+def test_gradient_features_gradcheck(rotations: bool, complex_form: bool) -> None:
+    layer = tc.nn.SpatialGradientFeatures(3, with_rotations=rotations).double()
+    d = 2 if complex_form else 3
+    g = torch.randn(7, d, 3, dtype=torch.float64, generator=_gen(4), requires_grad=True)
+    weights = [layer.A_re.weight] + ([layer.A_im.weight] if layer.A_im is not None else [])
+    assert torch.autograd.gradcheck(lambda g, *w: layer(g, complex_form), (g, *weights))
+
+
+@pytest.mark.parametrize("rotations", [True, False])
+def test_complex_gradient_features_match_the_complex_formula(rotations: bool) -> None:
+    layer = tc.nn.SpatialGradientFeatures(5, with_rotations=rotations).double()
+    g = torch.randn(30, 2, 5, dtype=torch.float64, generator=_gen(6))
+    A = layer.A_re.weight.to(torch.complex128)
+    if layer.A_im is not None:
+        A = A + 1j * layer.A_im.weight
+    u = torch.complex(g[:, 0], g[:, 1])
+    torch.testing.assert_close(layer(g, True), torch.tanh((u.conj() * (u @ A.T)).real))

@@ -1,0 +1,139 @@
+"""The MLP of a DiffusionNet block as one autograd Function, and a fast dropout mask.
+
+``Linear, (ReLU, Dropout, Linear)*`` written out by hand. At the 1,000-20,000 vertices of a mesh
+dataset every pass over a (V, C) tensor costs about as much as a small matrix product, so the
+Function makes as few as it can:
+
+- the first layer takes its input in parts (``[x, diffused x, gradient features]``) and multiplies
+  each by its block of columns of W_1: no concatenated copy, and no slicing of its gradient;
+- ReLU and dropout act in place on the fresh output of the layer before (clamp, then multiply by
+  a 0/1 mask), and the dropout scale 1 / (1 - p) is folded into the next product (its ``alpha``,
+  and a scaled (C, C) weight in backward) instead of a pass over (V, C);
+- backward keeps only the input of every linear layer: ReLU and dropout passed exactly where it
+  is positive, which is the mask of both (zero where ``h <= 0`` or dropped).
+
+The autograd graph of the same layers holds about twice as many (V, C) tensors and runs a dozen
+more elementwise kernels per layer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torch import Tensor
+from torch.autograd.function import FunctionCtx, once_differentiable
+
+_INTS = {8: torch.int64, 4: torch.int32, 2: torch.int16}
+_SHIFTS: dict[tuple[torch.device, torch.dtype], Tensor] = {}
+
+
+def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
+    """A dropout keep-mask shaped like ``like``, of its dtype: ``scale`` with probability 1 - p,
+    else 0, independent entries drawn from torch's default generator (``torch.manual_seed``
+    fixes it). ``dropout_keep(x, p, 1 / (1 - p)) * x`` is dropout.
+
+    For p = 0.5 (DiffusionNet's rate) the entries are the bits of random 64-bit words, one
+    generator call per 64 entries, each bit times the bit pattern of ``scale`` read as a float
+    (0 or scale, exactly): about 5x faster on the CPU than the one uniform float per entry that
+    ``torch.rand_like`` draws, and 20x faster than the Bernoulli sampler of
+    ``torch.nn.functional.dropout``. Other rates compare uniform floats with p. Float tensors
+    only; no boolean tensors, whose kernels are several times slower than float ones on the CPU.
+    """
+    size = like.element_size()
+    if p == 0.5 and size in _INTS:
+        ints, n = _INTS[size], like.numel()
+        words = torch.empty((n + 63) // 64, dtype=torch.int64, device=like.device)
+        words = words.random_(-(2**63), None).view(ints)  # all bits uniform
+        key = (like.device, ints)
+        shifts = _SHIFTS.get(key)
+        if shifts is None:
+            shifts = torch.arange(8 * size, dtype=ints, device=like.device)
+            shifts = _SHIFTS.setdefault(key, shifts)
+        pattern = int(torch.tensor([scale], dtype=like.dtype).view(ints).item())
+        bits = (words[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
+        return bits.mul_(pattern).view(like.dtype).view(like.shape)
+    return torch.rand_like(like).ge_(p).mul_(scale)
+
+
+class _MiniMLP(torch.autograd.Function):
+    """y = W_L r(... r(sum_j W_1j x_j + b_1) ...) + b_L, r(h) = dropout(relu(h)), fresh masks."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, p: float, num_parts: int, *tensors: Tensor) -> Tensor:
+        parts, params = tensors[:num_parts], tensors[num_parts:]
+        weights, biases = params[0::2], params[1::2]
+        scale = 1.0 / (1.0 - p)
+        # the first layer: its weight's column blocks, one per part
+        blocks, start = [], 0
+        for x in parts:
+            blocks.append(weights[0][:, start : start + x.shape[1]])
+            start += x.shape[1]
+        h = torch.addmm(biases[0], parts[0], blocks[0].T)
+        for x, w in zip(parts[1:], blocks[1:], strict=True):
+            h.addmm_(x, w.T)
+        inputs = []
+        for w, b in zip(weights[1:], biases[1:], strict=True):
+            h.clamp_min_(0.0)
+            if p > 0.0:
+                h.mul_(dropout_keep(h, p))
+            inputs.append(h)
+            h = torch.addmm(b, h, w.T, alpha=scale)
+        ctx.save_for_backward(*parts, *inputs, *weights)
+        ctx.num_parts, ctx.scale = num_parts, scale  # type: ignore[attr-defined]
+        return h
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
+        P, scale = ctx.num_parts, ctx.scale
+        saved = ctx.saved_tensors
+        L = (len(saved) - P + 1) // 2  # linear layers
+        parts, inputs, weights = saved[:P], saved[P : P + L - 1], saved[P + L - 1 :]
+        need = ctx.needs_input_grad[2:]
+        need_parts, need_w, need_b = need[:P], need[P::2], need[P + 1 :: 2]
+        gw: list[Tensor | None] = [None] * L
+        gb: list[Tensor | None] = [None] * L
+        g = grad.contiguous()
+        for i in range(L - 1, 0, -1):
+            gb[i] = g.sum(0) if need_b[i] else None
+            gw[i] = torch.mm(g.T, inputs[i - 1]).mul_(scale) if need_w[i] else None
+            # through dropout and ReLU: the saved input is > 0 exactly where both passed
+            g = torch.mm(g, weights[i] * scale if scale != 1.0 else weights[i])
+            g = torch.ops.aten.threshold_backward(g, inputs[i - 1], 0.0)
+        gb[0] = g.sum(0) if need_b[0] else None
+        gparts: list[Tensor | None] = []
+        blocks, start = [], 0
+        for x, needed in zip(parts, need_parts, strict=True):
+            w = weights[0][:, start : start + x.shape[1]]
+            start += x.shape[1]
+            blocks.append(torch.mm(g.T, x) if need_w[0] else None)
+            gparts.append(torch.mm(g, w) if needed else None)
+        gw[0] = torch.cat(blocks, 1) if need_w[0] else None  # type: ignore[arg-type]
+        params = [t for pair in zip(gw, gb, strict=True) for t in pair]
+        return (None, None, *gparts, *params)
+
+
+def mini_mlp(
+    parts: Sequence[Tensor], weights: Sequence[Tensor], biases: Sequence[Tensor], p: float
+) -> Tensor:
+    """``Linear(W_1, b_1), (ReLU, Dropout(p), Linear(W_i, b_i))*`` on the concatenation of
+    ``parts`` along their last dimension, without concatenating them.
+
+    parts: tensors (..., C_j) with the same leading shape, sum C_j = W_1's input width.
+    weights, biases: ``torch.nn.Linear``'s, (out, in) and (out,). p: the dropout rate (0 for
+    evaluation). Returns (..., C_out). Differentiable once with respect to the parts and every
+    weight and bias.
+    """
+    widths = [int(x.shape[-1]) for x in parts]
+    if sum(widths) != weights[0].shape[1]:
+        raise ValueError(
+            f"mini_mlp: parts of widths {widths} ({sum(widths)}), the first layer takes "
+            f"{weights[0].shape[1]}"
+        )
+    lead = parts[0].shape[:-1]
+    flat = [x.reshape(-1, x.shape[-1]) for x in parts]
+    params = [t for pair in zip(weights, biases, strict=True) for t in pair]
+    out: Tensor = _MiniMLP.apply(p, len(flat), *flat, *params)
+    return out.view(*lead, out.shape[-1])
