@@ -203,6 +203,10 @@ def global_pool(
     if min(sizes) < 1:
         raise ValueError(f"every mesh needs at least one vertex to pool over, got {sizes}")
     B = len(sizes)
+    if B == 1 and mode == "mean":  # one mesh: one product, no scatter
+        mass = mass.to(device=x.device, dtype=x.dtype)
+        mean = (mass / mass.sum()) @ x
+        return mean if isinstance(ops, Operators) else mean[None]
     vert_to_mesh = vert_to_mesh.to(x.device)
     pooled = []
     if mode in ("mean", "mean+max"):
