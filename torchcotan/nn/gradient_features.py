@@ -76,8 +76,9 @@ def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
 
 class _ComplexFeatures(torch.autograd.Function):
     """f = tanh(g_x * b_x + g_y * b_y) with [b_x | b_y] = [g_x | g_y] W: one (V, 2C) x (2C, 2C)
-    product each way and four elementwise passes, where the autograd graph of the same
-    expression runs four (V, C) x (C, C) products each way and twice the passes."""
+    product forward and two backward, with three elementwise passes each way, where the autograd
+    graph of the same expression runs four (V, C) x (C, C) products forward (eight backward)
+    and about twice the passes."""
 
     @staticmethod
     def forward(ctx: FunctionCtx, g: Tensor, A_re: Tensor, A_im: Tensor | None) -> Tensor:
