@@ -169,10 +169,24 @@ def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_e
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def csr_matmul(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
+    """out (V, C) = A X for the CSR matrix (row_ptr, col, values); rows in parallel."""
+    V = row_ptr.shape[0] - 1
+    C = X.shape[1]
+    for i in nb.prange(V):
+        for c in range(C):
+            out[i, c] = 0.0
+        for t in range(row_ptr[i], row_ptr[i + 1]):
+            a = values[t]
+            j = col[t]
+            for c in range(C):
+                out[i, c] += a * X[j, c]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def csr_matmul_multi(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
     """out (V, d, C): out[:, k] = A_k X for the d CSR matrices (row_ptr, col, values[k]) of one
-    pattern, in one pass over it (each row of X is read once for all k); rows in parallel.
-    d = 1 is the plain CSR product."""
+    pattern, in one pass over it (each row of X is read once for all k)."""
     V = row_ptr.shape[0] - 1
     d = values.shape[0]
     C = X.shape[1]

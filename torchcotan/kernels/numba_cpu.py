@@ -229,7 +229,13 @@ def assemble(
 
 
 def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
-    return csr_matmul_multi(layout, values[None], X)[:, 0]
+    vals = _np(values)
+    x = _np(X.to(values.dtype))
+    y = np.empty(x.shape, dtype=vals.dtype)
+    with _threads():
+        kernel = _pick(nbs.csr_matmul, vals.shape[0] * max(1, x.shape[1]) // 16)
+        kernel(_np(layout.row_ptr), _np(layout.cols), vals, x, y)
+    return torch.from_numpy(y)
 
 
 def csr_matmul_multi(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
