@@ -170,7 +170,10 @@ def assemble_rows(off, diag, sign, diag_is_row_sum, edge_ptr, lower_ptr, lower_e
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def csr_matmul(row_ptr, col, values, X, out):  # type: ignore[no-untyped-def]
-    """out (V, C) = A X for the CSR matrix (row_ptr, col, values); rows in parallel."""
+    """out (V, C) = A X for the CSR matrix (row_ptr, col, values); rows in parallel.
+
+    ``csr_matmul_multi`` with d = 1 computes the same, but its extra loop costs its inner loop
+    the vectorisation at few columns (1.9 against 1.2 ms for C = 3 on 41k vertices): kept."""
     V = row_ptr.shape[0] - 1
     C = X.shape[1]
     for i in nb.prange(V):
