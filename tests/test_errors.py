@@ -172,3 +172,22 @@ def test_pack_errors() -> None:
         ValueError, match=r"meshes\[1\] has m = 3, n = 3 but meshes\[0\] has m = 3, n = 2"
     ):
         tc.pack([tri, (V3, TET)])
+
+
+def test_pattern_assembly_checks_the_value_shapes() -> None:
+    # a per-simplex array where per-edge values belong: a clear error, not a huge allocation
+    verts, simplices = kuhn_mesh(2, k=2)
+    mesh = tc.SimplexMesh(simplices, verts.shape[0])
+    p = mesh.pattern
+    per_simplex = torch.ones(simplices.shape[0], 3, dtype=torch.float64)
+    with pytest.raises(
+        ValueError,
+        match=rf"off must have shape \(B, {p.num_edges}\).*got \({simplices.shape[0]}, 3\)",
+    ):
+        p.laplacian_values(per_simplex)
+    with pytest.raises(ValueError, match=rf"off must have shape \(B, {p.num_edges}\)"):
+        p.assemble(torch.ones(p.num_edges, dtype=torch.float64))
+    off = torch.ones(2, p.num_edges, dtype=torch.float64)
+    with pytest.raises(ValueError, match=rf"diag must have shape \(2, {p.num_verts}\)"):
+        p.assemble(off, torch.ones(p.num_verts, dtype=torch.float64))
+    assert p.assemble(off, torch.zeros(2, p.num_verts, dtype=torch.float64)).shape == (2, p.nnz)

@@ -113,6 +113,16 @@ class SparsityPattern:
         ``assemble(w, sign=-1.0)`` is the weighted graph Laplacian of the edges (L for the cotan
         weights w). Differentiable with respect to off and diag.
         """
+        E, V = self.num_edges, self.num_verts
+        if off.ndim != 2 or off.shape[1] != E:
+            raise ValueError(
+                f"off must have shape (B, {E}), a value per edge of the pattern for each of B "
+                f"matrices, got {tuple(off.shape)}"
+            )
+        if diag is not None and tuple(diag.shape) != (off.shape[0], V):
+            raise ValueError(
+                f"diag must have shape ({off.shape[0]}, {V}) like off's batch, got {tuple(diag.shape)}"
+            )
         return _Assemble.apply(off.contiguous(), diag, sign, self)
 
     def laplacian_values(self, weights: Tensor) -> Tensor:
