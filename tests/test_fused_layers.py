@@ -8,6 +8,7 @@ import math
 
 import pytest
 import torch
+from conftest import kuhn_mesh
 from torch import nn
 
 import torchcotan as tc
@@ -136,3 +137,60 @@ def test_complex_gradient_features_match_the_complex_formula(rotations: bool) ->
         A = A + 1j * layer.A_im.weight
     u = torch.complex(g[:, 0], g[:, 1])
     torch.testing.assert_close(layer(g, True), torch.tanh((u.conj() * (u @ A.T)).real))
+
+
+# ----------------------------------------------------------------------------- fused=False
+def _small_ops() -> tc.Operators:
+    verts, simplices = kuhn_mesh(2, k=3, jitter=0.2, seed=0)
+    verts = torch.cat([verts, 0.1 * verts[:, :1] ** 2], 1)  # a surface in R^3
+    return tc.compute_operators(verts, simplices, k=6)
+
+
+@pytest.mark.parametrize("gradient_features", [False, True])
+def test_fused_and_unfused_blocks_agree(gradient_features: bool) -> None:
+    ops = _small_ops()
+    torch.manual_seed(0)
+    fused = DiffusionNetBlock(4, with_gradient_features=gradient_features).double().eval()
+    plain = DiffusionNetBlock(4, with_gradient_features=gradient_features, fused=False)
+    plain = plain.double().eval()
+    plain.load_state_dict(fused.state_dict())
+    x = torch.randn(ops.num_verts, 4, dtype=torch.float64, generator=_gen(7))
+    results = []
+    for block in (fused, plain):
+        xr = x.clone().requires_grad_(True)
+        out = block(xr, ops)
+        grads = torch.autograd.grad(out.square().sum(), [xr, *block.parameters()])
+        results.append([out.detach(), *grads])
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def test_unfused_block_takes_double_backward_and_vmap() -> None:
+    ops = _small_ops()
+    torch.manual_seed(0)
+    block = DiffusionNetBlock(3, (5,), dropout=False, fused=False).double()
+    x = torch.randn(ops.num_verts, 3, dtype=torch.float64, generator=_gen(8), requires_grad=True)
+    assert torch.autograd.gradgradcheck(lambda t: block(t, ops), (x,))
+    xb = torch.randn(2, ops.num_verts, 3, dtype=torch.float64, generator=_gen(9))
+    mapped = torch.func.vmap(lambda t: block(t, ops))(xb)
+    torch.testing.assert_close(mapped, torch.stack([block(t, ops) for t in xb]))
+    # the fused block says so when asked for a second derivative
+    fused = DiffusionNetBlock(3, (5,), dropout=False).double()
+    (g,) = torch.autograd.grad(fused(x, ops).square().sum(), x, create_graph=True)
+    with pytest.raises(RuntimeError, match=r"once_differentiable|twice"):
+        g.sum().backward()
+
+
+def test_block_runs_under_cpu_autocast() -> None:
+    # autocast takes the autograd graph (the fused Function's in-place products would mix dtypes)
+    ops = _small_ops().to(dtype=torch.float32)
+    torch.manual_seed(0)
+    block = DiffusionNetBlock(8).eval()
+    x = torch.randn(ops.num_verts, 8, generator=_gen(10))
+    expected = block(x, ops).detach()
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = block(x, ops)
+    assert out.dtype in (torch.float32, torch.bfloat16) and bool(out.isfinite().all())
+    torch.testing.assert_close(
+        out.float(), expected, rtol=0.05, atol=0.05 * float(expected.abs().max())
+    )

@@ -64,6 +64,11 @@ class DiffusionNetBlock(nn.Module):
         with_gradient_features: add the spatial gradient features (needs ``ops.grad_values``,
             built by ``compute_operators`` by default).
         with_gradient_rotations: their complex (rotating) form, see ``SpatialGradientFeatures``.
+        fused: run the MLP (and the complex gradient features) as hand-written autograd
+            Functions (``nn._mlp.mini_mlp``): the same computation with fewer passes over
+            memory, differentiable once and not under ``torch.func`` transforms. False runs
+            the autograd graph of the same layers (double backward, ``vmap``); an enabled
+            autocast does too.
 
     Shape:
         x (V, C) with ``ops`` an ``Operators``; (B, V, C) for B fields on one mesh; or packed
@@ -80,6 +85,7 @@ class DiffusionNetBlock(nn.Module):
         init_time: float | Sequence[float] | Tensor = 1e-3,
         with_gradient_features: bool = False,
         with_gradient_rotations: bool = True,
+        fused: bool = True,
     ) -> None:
         super().__init__()
         if isinstance(C_width, bool) or not isinstance(C_width, int) or C_width < 1:
@@ -91,9 +97,10 @@ class DiffusionNetBlock(nn.Module):
         if not 0.0 <= p < 1.0:
             raise ValueError(f"dropout must be a bool or a probability in [0, 1), got {dropout!r}")
         self.C_width, self.mlp_hidden_dims, self.dropout = C_width, hidden, p
+        self.fused = fused
         self.diffusion = LearnedDiffusion(C_width, method=diffusion_method, init_time=init_time)
         self.gradient_features = (
-            SpatialGradientFeatures(C_width, with_gradient_rotations)
+            SpatialGradientFeatures(C_width, with_gradient_rotations, fused=fused)
             if with_gradient_features
             else None
         )
@@ -123,7 +130,10 @@ class DiffusionNetBlock(nn.Module):
     def _mlp(self, parts: list[Tensor]) -> Tensor:
         """``self.mlp(torch.cat(parts, -1))``, run as one fused autograd Function
         (``nn._mlp.mini_mlp``: the same layers and dropout, about half the memory and the
-        elementwise kernels of the autograd graph, and no concatenated copy)."""
+        elementwise kernels of the autograd graph, and no concatenated copy); with
+        ``fused=False`` or under autocast, the Sequential itself."""
+        if not self.fused or torch.is_autocast_enabled(parts[0].device.type):
+            return self.mlp(torch.cat(parts, dim=-1))
         linears = [m for m in self.mlp if isinstance(m, nn.Linear)]
         rates = [m.p for m in self.mlp if isinstance(m, nn.Dropout) and m.training]
         weights = [lin.weight for lin in linears]
@@ -150,7 +160,8 @@ class DiffusionNetBlock(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"C_width={self.C_width}, mlp_hidden_dims={self.mlp_hidden_dims}, "
-            f"dropout={self.dropout}, gradient_features={self.gradient_features is not None}"
+            f"dropout={self.dropout}, gradient_features={self.gradient_features is not None}, "
+            f"fused={self.fused}"
         )
 
 

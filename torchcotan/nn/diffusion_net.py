@@ -38,6 +38,9 @@ class DiffusionNet(nn.Module):
         with_gradient_rotations: the complex (rotating) form of the gradient features.
         mlp_hidden_dims: the blocks' MLP widths (default ``(C_width, C_width)``).
         init_time: the blocks' initial diffusion times (see ``DiffusionNetBlock``).
+        fused: the blocks' hand-written Functions (default; differentiable once); False for the
+            autograd graph of the same layers (double backward, ``torch.func`` transforms).
+            The vertex gradient operator's product is differentiable once either way.
 
     Call ``net(x, ops)``: x (V, C_in) with one ``Operators``, or the meshes' x concatenated
     (sum V_i, C_in) with a ``PackedOperators`` or a sequence of ``Operators`` (packed on the
@@ -59,6 +62,7 @@ class DiffusionNet(nn.Module):
         with_gradient_rotations: bool = True,
         mlp_hidden_dims: Sequence[int] | None = None,
         init_time: float | Sequence[float] | Tensor = 1e-3,
+        fused: bool = True,
     ) -> None:
         super().__init__()
         for name, value in (
@@ -83,6 +87,7 @@ class DiffusionNet(nn.Module):
                 init_time=init_time,
                 with_gradient_features=with_gradient_features,
                 with_gradient_rotations=with_gradient_rotations,
+                fused=fused,
             )
             for _ in range(N_block)
         )

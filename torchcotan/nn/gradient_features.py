@@ -30,13 +30,16 @@ class SpatialGradientFeatures(nn.Module):
     Args:
         channels: C.
         with_rotations: learn ``A_im`` too (DiffusionNet's default).
+        fused: run the complex form as one hand-written autograd Function (fewer passes over
+            memory; differentiable once, no ``torch.func`` transforms); False, or an enabled
+            autocast, takes the autograd graph of the same expression.
     """
 
-    def __init__(self, channels: int, with_rotations: bool = True) -> None:
+    def __init__(self, channels: int, with_rotations: bool = True, fused: bool = True) -> None:
         super().__init__()
         if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
             raise ValueError(f"channels must be a positive int, got {channels!r}")
-        self.channels, self.with_rotations = channels, with_rotations
+        self.channels, self.with_rotations, self.fused = channels, with_rotations, fused
         self.A_re = nn.Linear(channels, channels, bias=False)
         self.A_im = nn.Linear(channels, channels, bias=False) if with_rotations else None
 
@@ -52,8 +55,12 @@ class SpatialGradientFeatures(nn.Module):
                     f"the complex form takes tangent gradients (V, 2, C), got {tuple(grads.shape)}"
                 )
             A_im = None if self.A_im is None else self.A_im.weight
-            out: Tensor = _ComplexFeatures.apply(grads.reshape(V, 2 * C), self.A_re.weight, A_im)
-            return out
+            g2 = grads.reshape(V, 2 * C)
+            if self.fused and not torch.is_autocast_enabled(grads.device.type):
+                out: Tensor = _ComplexFeatures.apply(g2, self.A_re.weight, A_im)
+                return out
+            b = g2 @ _complex_weight(self.A_re.weight, A_im)
+            return torch.tanh((g2 * b).view(V, 2, C).sum(1))
         g = grads.reshape(V * d, C)
         if self.A_im is None:
             a, b = g @ self.A_re.weight.T, g
@@ -63,7 +70,7 @@ class SpatialGradientFeatures(nn.Module):
         return torch.tanh((a * b).view(V, d, C).sum(1))
 
     def extra_repr(self) -> str:
-        return f"channels={self.channels}, with_rotations={self.with_rotations}"
+        return f"channels={self.channels}, with_rotations={self.with_rotations}, fused={self.fused}"
 
 
 def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
