@@ -95,6 +95,28 @@ def test_mini_mlp_in_training_is_the_sequential_with_the_same_masks(
     assert float((results[0][0] != 0).double().mean()) > 0.5  # the masks did act
 
 
+def test_mini_mlp_takes_a_rate_per_layer() -> None:
+    # dropout layers given different rates (or some in eval mode) are followed by the fused path
+    block = DiffusionNetBlock(4, (6, 5), dropout=0.5, with_gradient_features=True).double()
+    drops = [m for m in block.mlp if isinstance(m, nn.Dropout)]
+    drops[0].p = 0.2
+    drops[1].eval()
+    x = torch.randn(23, 12, dtype=torch.float64, generator=_gen(3))
+    parts = [x[:, :4], x[:, 4:8], x[:, 8:]]
+    torch.manual_seed(1)
+    fused = block._mlp(parts)
+    torch.manual_seed(1)
+    plain = block.mlp(x)
+    torch.testing.assert_close(fused, plain, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match=r"p must be one rate or 2 rates in \[0, 1\), got \[0.5\]"):
+        mini_mlp(
+            parts,
+            [m.weight for m in block.mlp if isinstance(m, nn.Linear)],
+            [m.bias for m in block.mlp if isinstance(m, nn.Linear)],
+            [0.5],
+        )
+
+
 def test_mini_mlp_checks_the_widths() -> None:
     layers = _linears((5, 4, 2))
     with pytest.raises(

@@ -61,10 +61,12 @@ class _MiniMLP(torch.autograd.Function):
     """y = W_L r(... r(sum_j W_1j x_j + b_1) ...) + b_L, r(h) = dropout(relu(h)), fresh masks."""
 
     @staticmethod
-    def forward(ctx: FunctionCtx, p: float, num_parts: int, *tensors: Tensor) -> Tensor:
+    def forward(
+        ctx: FunctionCtx, rates: tuple[float, ...], num_parts: int, *tensors: Tensor
+    ) -> Tensor:
         parts, params = tensors[:num_parts], tensors[num_parts:]
         weights, biases = params[0::2], params[1::2]
-        scale = 1.0 / (1.0 - p)
+        scales = tuple(1.0 / (1.0 - p) for p in rates)  # one per hidden layer
         # the first layer: its weight's column blocks, one per part
         blocks, start = [], 0
         for x in parts:
@@ -74,20 +76,20 @@ class _MiniMLP(torch.autograd.Function):
         for x, w in zip(parts[1:], blocks[1:], strict=True):
             h.addmm_(x, w.T)
         inputs = []
-        for w, b in zip(weights[1:], biases[1:], strict=True):
+        for w, b, p, scale in zip(weights[1:], biases[1:], rates, scales, strict=True):
             h.clamp_min_(0.0)
             if p > 0.0:
                 h.mul_(dropout_keep(h, p))
             inputs.append(h)
             h = torch.addmm(b, h, w.T, alpha=scale)
         ctx.save_for_backward(*parts, *inputs, *weights)
-        ctx.num_parts, ctx.scale = num_parts, scale  # type: ignore[attr-defined]
+        ctx.num_parts, ctx.scales = num_parts, scales  # type: ignore[attr-defined]
         return h
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
-        P, scale = ctx.num_parts, ctx.scale
+        P, scales = ctx.num_parts, ctx.scales
         saved = ctx.saved_tensors
         L = (len(saved) - P + 1) // 2  # linear layers
         parts, inputs, weights = saved[:P], saved[P : P + L - 1], saved[P + L - 1 :]
@@ -97,6 +99,7 @@ class _MiniMLP(torch.autograd.Function):
         gb: list[Tensor | None] = [None] * L
         g = grad.contiguous()
         for i in range(L - 1, 0, -1):
+            scale = scales[i - 1]
             gb[i] = g.sum(0) if need_b[i] else None
             gw[i] = torch.mm(g.T, inputs[i - 1]).mul_(scale) if need_w[i] else None
             # through dropout and ReLU: the saved input is > 0 exactly where both passed
@@ -116,16 +119,24 @@ class _MiniMLP(torch.autograd.Function):
 
 
 def mini_mlp(
-    parts: Sequence[Tensor], weights: Sequence[Tensor], biases: Sequence[Tensor], p: float
+    parts: Sequence[Tensor],
+    weights: Sequence[Tensor],
+    biases: Sequence[Tensor],
+    p: float | Sequence[float],
 ) -> Tensor:
     """``Linear(W_1, b_1), (ReLU, Dropout(p), Linear(W_i, b_i))*`` on the concatenation of
     ``parts`` along their last dimension, without concatenating them.
 
     parts: tensors (..., C_j) with the same leading shape, sum C_j = W_1's input width.
-    weights, biases: ``torch.nn.Linear``'s, (out, in) and (out,). p: the dropout rate (0 for
-    evaluation). Returns (..., C_out). Differentiable once with respect to the parts and every
+    weights, biases: ``torch.nn.Linear``'s, (out, in) and (out,). p: the dropout rate before
+    every layer but the first (0 for evaluation), or one rate per such layer. Returns (..., C_out). Differentiable once with respect to the parts and every
     weight and bias.
     """
+    rates = (float(p),) * (len(weights) - 1) if isinstance(p, int | float) else tuple(p)
+    if len(rates) != len(weights) - 1 or not all(0.0 <= r < 1.0 for r in rates):
+        raise ValueError(
+            f"mini_mlp: p must be one rate or {len(weights) - 1} rates in [0, 1), got {p!r}"
+        )
     widths = [int(x.shape[-1]) for x in parts]
     if sum(widths) != weights[0].shape[1]:
         raise ValueError(
@@ -135,5 +146,5 @@ def mini_mlp(
     lead = parts[0].shape[:-1]
     flat = [x.reshape(-1, x.shape[-1]) for x in parts]
     params = [t for pair in zip(weights, biases, strict=True) for t in pair]
-    out: Tensor = _MiniMLP.apply(p, len(flat), *flat, *params)
+    out: Tensor = _MiniMLP.apply(rates, len(flat), *flat, *params)
     return out.view(*lead, out.shape[-1])

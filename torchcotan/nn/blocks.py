@@ -135,9 +135,9 @@ class DiffusionNetBlock(nn.Module):
         if not self.fused or torch.is_autocast_enabled(parts[0].device.type):
             return self.mlp(torch.cat(parts, dim=-1))
         linears = [m for m in self.mlp if isinstance(m, nn.Linear)]
-        rates = [m.p for m in self.mlp if isinstance(m, nn.Dropout) and m.training]
+        rates = [m.p if m.training else 0.0 for m in self.mlp if isinstance(m, nn.Dropout)]
         weights = [lin.weight for lin in linears]
-        return mini_mlp(parts, weights, [lin.bias for lin in linears], max(rates, default=0.0))
+        return mini_mlp(parts, weights, [lin.bias for lin in linears], rates)
 
     def _gradient_features(self, h: Tensor, ops: Operators | PackedOperators) -> Tensor:
         assert self.gradient_features is not None
