@@ -129,8 +129,8 @@ def mini_mlp(
 
     parts: tensors (..., C_j) with the same leading shape, sum C_j = W_1's input width.
     weights, biases: ``torch.nn.Linear``'s, (out, in) and (out,). p: the dropout rate before
-    every layer but the first (0 for evaluation), or one rate per such layer. Returns (..., C_out). Differentiable once with respect to the parts and every
-    weight and bias.
+    every layer but the first (0 for evaluation), or one rate per such layer. Returns
+    (..., C_out). Differentiable once with respect to the parts and every weight and bias.
     """
     rates = (float(p),) * (len(weights) - 1) if isinstance(p, int | float) else tuple(p)
     if len(rates) != len(weights) - 1 or not all(0.0 <= r < 1.0 for r in rates):
