@@ -132,7 +132,8 @@ class DiffusionNetBlock(nn.Module):
         (``nn._mlp.mini_mlp``: the same layers and dropout, about half the memory and the
         elementwise kernels of the autograd graph, and no concatenated copy); with
         ``fused=False`` or under autocast, the Sequential itself."""
-        if not self.fused or torch.is_autocast_enabled(parts[0].device.type):
+        # getattr: modules pickled whole before the option have no attribute (fused then)
+        if not getattr(self, "fused", True) or torch.is_autocast_enabled(parts[0].device.type):
             return self.mlp(torch.cat(parts, dim=-1))
         linears = [m for m in self.mlp if isinstance(m, nn.Linear)]
         rates = [m.p if m.training else 0.0 for m in self.mlp if isinstance(m, nn.Dropout)]
@@ -161,7 +162,7 @@ class DiffusionNetBlock(nn.Module):
         return (
             f"C_width={self.C_width}, mlp_hidden_dims={self.mlp_hidden_dims}, "
             f"dropout={self.dropout}, gradient_features={self.gradient_features is not None}, "
-            f"fused={self.fused}"
+            f"fused={getattr(self, 'fused', True)}"
         )
 
 

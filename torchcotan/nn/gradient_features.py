@@ -56,7 +56,8 @@ class SpatialGradientFeatures(nn.Module):
                 )
             A_im = None if self.A_im is None else self.A_im.weight
             g2 = grads.reshape(V, 2 * C)
-            if self.fused and not torch.is_autocast_enabled(grads.device.type):
+            fused = getattr(self, "fused", True)  # modules pickled before the option
+            if fused and not torch.is_autocast_enabled(grads.device.type):
                 out: Tensor = _ComplexFeatures.apply(g2, self.A_re.weight, A_im)
                 return out
             b = g2 @ _complex_weight(self.A_re.weight, A_im)
@@ -70,7 +71,8 @@ class SpatialGradientFeatures(nn.Module):
         return torch.tanh((a * b).view(V, d, C).sum(1))
 
     def extra_repr(self) -> str:
-        return f"channels={self.channels}, with_rotations={self.with_rotations}, fused={self.fused}"
+        fused = getattr(self, "fused", True)
+        return f"channels={self.channels}, with_rotations={self.with_rotations}, fused={fused}"
 
 
 def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
