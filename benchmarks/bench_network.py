@@ -10,7 +10,8 @@ operators from potpourri3d's cotan L and vertex areas, scipy ``eigsh(L + 1e-8 I,
 sigma=1e-8)`` and a gradient operator fitted per vertex in Python (least squares over the
 outgoing edges in the tangent plane); the network with dense eigenbases, ``torch.sparse`` gradient
 matrices and per-mesh steps. Targets (issue 9): an epoch <= 0.3x the baseline's, operators <= 0.25x
-and <= 1 s at 20k vertices, a packed batch of 8 faster per mesh than one at a time.
+and <= 1 s at 20k vertices, a packed batch of 8 faster per mesh than one at a time. The
+``fused=False`` row is the same network on torch's autograd graph (the fused Functions' gain).
 """
 
 from __future__ import annotations
@@ -223,6 +224,8 @@ def main() -> None:
     xs_ours = [_hks(o.evals, o.evecs).float() for o in ours]
     xs_theirs = [_hks(o["evals"], o["evecs"]).float() for o in theirs]
     net = tc.nn.DiffusionNet(16, 19, C_width=64, N_block=4, outputs_at="global_mean")
+    plain = tc.nn.DiffusionNet(16, 19, C_width=64, N_block=4, outputs_at="global_mean", fused=False)
+    plain.load_state_dict(net.state_dict())
     base_net = BaselineNet(16, 19)
     t0 = time.perf_counter()
     packed = [tc.pack_operators(ours[j : j + 8]) for j in range(0, n, 8)]
@@ -230,6 +233,7 @@ def main() -> None:
     t_pack = time.perf_counter() - t0
     runs = {
         "baseline, one mesh a step": (base_net, xs_theirs, theirs, 1),
+        "nn.DiffusionNet(fused=False), one mesh a step": (plain, xs_ours, ours, 1),
         "nn.DiffusionNet, one mesh a step": (net, xs_ours, ours, 1),
         "nn.DiffusionNet, packed batches of 8": (net, xs_packed, packed, 8),
     }
@@ -250,7 +254,7 @@ def main() -> None:
         times[name] = (time.perf_counter() - t0) / args.epochs
         ratio = times[name] / times["baseline, one mesh a step"]
         print(
-            f"  {name:<40} {times[name]:7.2f} s   ({ratio:.2f}x)   "
+            f"  {name:<46} {times[name]:7.2f} s   ({ratio:.2f}x)   "
             f"{times[name] / n * 1e3:6.1f} ms per mesh"
         )
     print(
