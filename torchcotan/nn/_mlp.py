@@ -18,6 +18,7 @@ more elementwise kernels per layer.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -27,6 +28,13 @@ from torch.autograd.function import FunctionCtx, once_differentiable
 
 _INTS = {8: torch.int64, 4: torch.int32, 2: torch.int16}
 _SHIFTS: dict[tuple[torch.device, torch.dtype], Tensor] = {}
+
+
+@functools.lru_cache(maxsize=64)
+def _bit_pattern(dtype: torch.dtype, ints: torch.dtype, scale: float) -> int:
+    """The bits of ``scale`` in ``dtype``, read as the integer type of its width (cached: one
+    tensor round trip per dtype and scale, not per mask)."""
+    return int(torch.tensor([scale], dtype=dtype).view(ints).item())
 
 
 def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
@@ -51,7 +59,7 @@ def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
         if shifts is None:
             shifts = torch.arange(8 * size, dtype=ints, device=like.device)
             shifts = _SHIFTS.setdefault(key, shifts)
-        pattern = int(torch.tensor([scale], dtype=like.dtype).view(ints).item())
+        pattern = _bit_pattern(like.dtype, ints, float(scale))
         bits = (words[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
         return bits.mul_(pattern).view(like.dtype).view(like.shape)
     return torch.rand_like(like).ge_(p).mul_(scale)
