@@ -164,6 +164,50 @@ def test_sphere_normals_point_out_and_flip_with_orientation() -> None:
     torch.testing.assert_close(Nf, -N)
 
 
+def test_surface_frames_ignore_a_minority_of_flipped_faces() -> None:
+    s = trimesh.creation.icosphere(subdivisions=3)
+    verts, faces = torch.tensor(s.vertices), torch.from_numpy(s.faces.astype(np.int64))
+    flipped = torch.rand(faces.shape[0], generator=torch.Generator().manual_seed(0)) < 0.2
+    messy = torch.where(flipped[:, None], faces[:, [0, 2, 1]], faces)
+    torch.testing.assert_close(vertex_frames(verts, messy), vertex_frames(verts, faces))
+    ops = tc.compute_operators(verts, faces, k=8)
+    messy_ops = tc.compute_operators(verts, messy, k=8)
+    torch.testing.assert_close(messy_ops.grad_values, ops.grad_values)
+
+
+def test_frames_of_a_moebius_strip_are_normal_to_its_faces() -> None:
+    from test_topology import _moebius
+
+    verts, faces = _moebius()
+    F = vertex_frames(verts, faces)
+    N = torch.linalg.cross(F[:, 0], F[:, 1])
+    p = verts[faces]
+    n = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    n = n / n.norm(dim=1, keepdim=True)
+    agreement = (N[faces] * n[:, None, :]).sum(-1).abs()  # |N_v . n_f| for v in f
+    assert float(agreement.min()) > 0.95
+    # and the vertex gradient of a linear field is the mean face gradient's (tangential) value
+    ops = tc.compute_operators(verts, faces, k=6)
+    X = verts @ torch.tensor([[0.3], [-1.0], [0.5]], dtype=torch.float64)
+    g = torch.einsum(
+        "vdm,vdc->vmc", ops.frames, apply_vertex_gradient(ops.pattern, ops.grad_values, X)
+    )
+    area = tc.simplex_volumes(verts, faces)
+    sg = simplex_gradients(verts, faces, X)[..., 0] * area[:, None]
+    flat = faces.reshape(-1)
+    mean = torch.zeros(verts.shape[0], 3, dtype=torch.float64).index_add(
+        0, flat, sg.repeat_interleave(3, 0)
+    )
+    mean = (
+        mean
+        / torch.zeros(verts.shape[0], dtype=torch.float64).index_add(
+            0, flat, area.repeat_interleave(3)
+        )[:, None]
+    )
+    err = (g[..., 0] - mean).norm(dim=1) / mean.norm(dim=1)
+    assert float(err.max()) < 0.1
+
+
 def test_frames_of_curves_and_a_non_orientable_vertex() -> None:
     t = torch.linspace(0, 2 * math.pi, 41, dtype=torch.float64)[:-1]
     verts = torch.stack([t.cos(), t.sin(), 0.1 * t], 1)

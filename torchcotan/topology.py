@@ -6,6 +6,7 @@ null space, mesh statistics, cleaning and pictures.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -35,9 +36,21 @@ def simplex_facets(simplices: Tensor) -> Facets:
     local = torch.cat(
         [simplices[:, [j for j in range(k) if j != a]] for a in range(k)], dim=0
     )  # (k S, n): facet opposite a for every simplex, a-major
-    faces, inverse, counts = torch.unique(
-        local.sort(dim=1).values, dim=0, return_inverse=True, return_counts=True
-    )
+    rows = local.sort(dim=1).values
+    base = int(simplices.max()) + 1 if S else 1
+    if (k - 1) * math.log2(max(base, 2)) < 62:
+        # one int64 key per row, in the rows' lexicographic order: a 1-D unique (a sort) is
+        # ~20x faster than torch.unique(dim=0)
+        key = rows[:, 0].clone()
+        for p in range(1, k - 1):
+            key = key * base + rows[:, p]
+        keys, inverse, counts = torch.unique(key, return_inverse=True, return_counts=True)
+        first = torch.empty_like(keys).scatter_(
+            0, inverse, torch.arange(inverse.numel(), device=key.device)
+        )
+        faces = rows[first]
+    else:  # pragma: no cover - keys would overflow (astronomical vertex counts)
+        faces, inverse, counts = torch.unique(rows, dim=0, return_inverse=True, return_counts=True)
     return Facets(faces, counts, inverse.reshape(k, S).T.contiguous())
 
 
@@ -86,11 +99,114 @@ def simplex_components(simplices: Tensor) -> tuple[int, Tensor]:
         (count, labels (S,) int64).
     """
     S = simplices.shape[0]
-    f = simplex_facets(simplices)
-    owner = torch.arange(S).repeat(simplices.shape[1])  # a-major, as f.of_simplex.T
+    pairs, _, _ = _manifold_pairs(simplex_facets(simplices), S)
+    count, labels = connected_components(pairs, S)
+    return count, torch.from_numpy(labels.astype(np.int64))
+
+
+def _manifold_pairs(f: Facets, S: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The two simplices of every manifold facet (P, 2), their local vertices opposite it
+    (P, 2) and the facets' indices (P,), on the CPU."""
+    k = f.of_simplex.shape[1]
+    owner = torch.arange(S).repeat(k)  # a-major, as f.of_simplex.T
+    local = torch.arange(k).repeat_interleave(S)
     facet = f.of_simplex.T.reshape(-1).cpu()
     manifold = f.counts.cpu()[facet] == 2
     order = torch.argsort(facet[manifold], stable=True)
-    pairs = owner[manifold][order].reshape(-1, 2)  # the two simplices of every manifold facet
-    count, labels = connected_components(pairs, S)
-    return count, torch.from_numpy(labels.astype(np.int64))
+    pairs = owner[manifold][order].reshape(-1, 2)
+    opposite = local[manifold][order].reshape(-1, 2)
+    return pairs, opposite, facet[manifold][order][::2]
+
+
+def induced_signs(simplices: Tensor) -> Tensor:
+    """(S, n + 1) int64 in {-1, +1}: the orientation each simplex induces on its facets.
+
+    The boundary of the oriented simplex ``[v_0 .. v_n]`` is ``sum_a (-1)^a [v_0 .. v_n without
+    v_a]``; entry (s, a) is that sign times the parity of the permutation that sorts the facet
+    opposite v_a (facets are stored sorted, ``simplex_facets``). Two simplices sharing a facet are
+    oriented consistently when they induce opposite signs on it.
+    """
+    S, k = simplices.shape
+    out = torch.empty((S, k), dtype=torch.int64)
+    s = simplices.detach().cpu()
+    for a in range(k):
+        rest = s[:, [j for j in range(k) if j != a]]
+        inversions = torch.zeros(S, dtype=torch.int64)
+        for p in range(k - 1):
+            for q in range(p + 1, k - 1):
+                inversions += rest[:, p] > rest[:, q]
+        out[:, a] = (1 - 2 * (inversions % 2)) * (-1) ** a
+    return out
+
+
+class Orientation(NamedTuple):
+    """A consistent orientation of a mesh's simplices, where one exists (``orient``).
+
+    Attributes:
+        flips: (S,) bool, the simplices to reverse (swap two vertices).
+        orientable: (S,) bool, whether the simplex's component (across manifold facets) is
+            orientable; non-orientable components are left as given.
+        component: (S,) int64 component label (across manifold facets).
+        conflicts: (F,) bool over ``facets.faces``: facets where the oriented simplices still
+            disagree (the seam of a non-orientable component) or that are not manifold (more than
+            two simplices); boundary facets are not conflicts.
+        facets: the mesh's ``Facets``.
+    """
+
+    flips: Tensor
+    orientable: Tensor
+    component: Tensor
+    conflicts: Tensor
+    facets: Facets
+
+
+def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
+    """Orient every orientable component consistently, keeping the orientation that most of it
+    already has.
+
+    Components are those of ``simplex_components`` (across manifold facets). Each orientable
+    component has two consistent orientations; the one whose simplices kept as given weigh more
+    is chosen (``weights`` (S,), e.g. areas; default 1 each; a tie goes to the orientation of
+    the component's first simplex in the double cover's labelling, deterministic), so a
+    consistently oriented input is returned unchanged. Method: the components of the
+    orientation double cover (a node per simplex and orientation, linked across every manifold
+    facet to the neighbour's node that agrees), one sparse graph search.
+    """
+    S = simplices.shape[0]
+    f = simplex_facets(simplices)
+    pairs, opposite, facet = _manifold_pairs(f, S)
+    signs = induced_signs(simplices)
+    si = signs[pairs[:, 0], opposite[:, 0]]
+    sj = signs[pairs[:, 1], opposite[:, 1]]
+    agree = si != sj  # consistent as given
+    i, j = pairs[:, 0], pairs[:, 1]
+    # node s: simplex s as given, node S + s: reversed
+    edges = torch.cat(
+        [
+            torch.stack([i, torch.where(agree, j, j + S)], 1),
+            torch.stack([i + S, torch.where(agree, j + S, j)], 1),
+        ]
+    )
+    _, cover = connected_components(edges, 2 * S)
+    given, reversed_ = cover[:S], cover[S:]
+    orientable = given != reversed_
+    w = np.ones(S) if weights is None else weights.detach().cpu().double().numpy()
+    weight = np.bincount(given, weights=w, minlength=2 * S)
+    keep = (weight[given] > weight[reversed_]) | (
+        (weight[given] == weight[reversed_]) & (given < reversed_)
+    )
+    flips = torch.from_numpy(orientable & ~keep)
+    component = torch.from_numpy(np.minimum(given, reversed_).astype(np.int64))
+    _, component = torch.unique(component, return_inverse=True)
+    oriented = torch.where(flips[:, None], -signs, signs)
+    still = oriented[i, opposite[:, 0]] == oriented[j, opposite[:, 1]]
+    conflicts = f.counts.cpu() > 2
+    conflicts[facet[still]] = True
+    dev = simplices.device
+    return Orientation(
+        flips.to(dev),
+        torch.from_numpy(orientable).to(dev),
+        component.to(dev),
+        conflicts.to(dev),
+        f,
+    )

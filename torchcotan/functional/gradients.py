@@ -20,6 +20,7 @@ from ..kernels import torch_ops
 from ..kernels.edges import degeneracy_tol, pair_index_table
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
+from ..topology import orient
 from ._mesh import as_mesh
 
 _WORK = torch.float64
@@ -115,10 +116,15 @@ def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
       orientation meet), the principal direction of the incident segments.
     - n = 2, m = 3 (surfaces): d = 2, rows (e_1, e_2) with ``e_1 x e_2 = N``. N is the
       area-weighted sum of the face normals (``(p_1 - p_0) x (p_2 - p_0)``, so the faces'
-      orientation sets its side); where those cancel (below 1e-3 of the total, as at a vertex
-      of a non-orientable or non-manifold patch whose faces disagree), N is the principal axis
-      of the face normals instead (sign-free). e_1 is the x axis projected onto the tangent
-      plane (the y axis when N is within 25 degrees of x), as in DiffusionNet.
+      winding sets its side). Faces whose winding disagrees with their neighbours' are first
+      reversed (``topology.orient``: every orientable component, across manifold edges, gets
+      the consistent orientation that most of its area already has), so a few flipped faces
+      change nothing. Where the sum still cancels (below 1e-3 of the total: a cone-like
+      vertex) and at the seam of a non-orientable component (a Moebius strip), N is the
+      principal axis of the face normals instead, turned to the side of the sum. A mesh given
+      with every face reversed gets N reversed (its frames are mirrored: the complex gradient
+      features see a reflection). e_1 is the x axis projected onto the tangent plane (the y
+      axis when N is within 25 degrees of x), as in DiffusionNet.
     - other n < m: d = n, the n principal directions of the incident simplices' tangent spaces
       (their signs are arbitrary: use such frames with sign-invariant features).
 
@@ -153,12 +159,17 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
         frame = _principal_where(~ok, frame, E, vol, s, 1)[:, None, :]
     elif n == 2 and m == 3:
         normal = torch.linalg.cross(E[:, 0], E[:, 1])  # |.| = 2 area
+        seam = torch.zeros(V, dtype=torch.bool, device=dev)
+        if not _consistently_oriented(mesh):  # orient first: the sum then cancels only at seams
+            o = orient(s, weights=normal.norm(dim=1))
+            normal = torch.where(o.flips[:, None], -normal, normal)
+            seam[o.facets.faces[o.conflicts & (o.facets.counts == 2)].reshape(-1)] = True
         summed = x.new_zeros((V, 3)).index_add(0, flat, normal.repeat_interleave(k, 0))
         total = x.new_zeros(V).index_add(0, flat, normal.norm(dim=1).repeat_interleave(k))
         unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        ok = summed.norm(dim=1) > 1e-3 * total
+        ok = (summed.norm(dim=1) > 1e-3 * total) & ~seam
         N = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        N = _principal_where(~ok, N, unit[:, None, :], vol, s, 1)
+        N = _principal_where(~ok, N, unit[:, None, :], vol, s, 1, summed)
         ex = torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
         ey = torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
         ref = torch.where((N * ex).sum(1, keepdim=True).abs() < 0.9, ex, ey)
@@ -173,11 +184,19 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
 
 
 def _principal_where(
-    bad: Tensor, axes: Tensor, E: Tensor, vol: Tensor, simplices: Tensor, d: int
+    bad: Tensor,
+    axes: Tensor,
+    E: Tensor,
+    vol: Tensor,
+    simplices: Tensor,
+    d: int,
+    side: Tensor | None = None,
 ) -> Tensor:
     """``axes`` (V, m) with the rows where ``bad`` replaced by the principal axis (d = 1) of the
     simplices around those vertices only (the fallback is rare: most meshes have no such
-    vertex, and a batched eigh over all of them cost more than the rest of the frames)."""
+    vertex, and a batched eigh over all of them cost more than the rest of the frames). With
+    ``side`` (V, m), each axis is turned to the side of its row where that is not orthogonal
+    (else the sign is the eigensolver's)."""
     if not bool(bad.any()):
         return axes
     V = axes.shape[0]
@@ -187,7 +206,25 @@ def _principal_where(
     sub = simplices[hit]
     flat = sub.reshape(-1)
     axis = _principal(E[hit], vol[hit], flat, V, d)[:, 0]
+    if side is not None:
+        axis = torch.where((axis * side).sum(1, keepdim=True) < 0, -axis, axis)
     return torch.where(bad[:, None], axis, axes)
+
+
+def _consistently_oriented(mesh: SimplexMesh) -> bool:
+    """Whether every edge of the triangle mesh has at most two faces and two faces that share
+    one traverse it in opposite directions (one pass over the mesh's face-edge table, no
+    sort)."""
+    s, E = mesh.simplices, mesh.num_edges
+    table = pair_index_table(2)
+    uses = torch.zeros(E + 1, dtype=torch.int64, device=s.device)
+    x_sum = uses.clone()
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        edge = mesh.pair_edges[:, table[a][b]]  # E where the pair is a repeated vertex
+        uses = uses.index_add(0, edge, torch.ones_like(edge))
+        x_sum = x_sum.index_add(0, edge, torch.where(s[:, a] < s[:, b], 1, -1))
+    uses, x_sum = uses[:E], x_sum[:E]
+    return not bool(((uses > 2) | ((uses == 2) & (x_sum != 0))).any())
 
 
 def _principal(
