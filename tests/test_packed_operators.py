@@ -85,6 +85,20 @@ def test_packing_mixed_dimensions_keeps_diffusion_drops_gradients() -> None:
     )
 
 
+def test_packing_surfaces_with_flat_meshes_drops_gradients_and_the_net_says_so() -> None:
+    # both have d = 2 gradient components, but the surface's frames are (2, 3) (complex
+    # gradient features), the flat mesh's (2, 2) (real ones): one batch cannot take both
+    flat_v, flat_s = kuhn_mesh(2, k=4, jitter=0.2)
+    surf_v = torch.cat([flat_v, 0.3 * (flat_v[:, :1] * flat_v[:, 1:]).sin()], 1)
+    surf, flat = (tc.compute_operators(v, flat_s, k=6) for v in (surf_v, flat_v))
+    packed = tc.pack_operators([surf, flat])
+    assert packed.grad_values is None and packed.frames is None
+    net = tc.nn.DiffusionNet(3, 2, C_width=8, N_block=1).double()
+    x = torch.randn(packed.num_verts, 3, dtype=torch.float64)
+    with pytest.raises(ValueError, match="frames of one shape"):
+        net(x, [surf, flat])
+
+
 def test_pack_operators_errors() -> None:
     v, f = kuhn_mesh(2, k=3)
     ops = tc.compute_operators(v, f, k=4)

@@ -190,9 +190,10 @@ def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
     """Pack the ``Operators`` of several meshes (any sizes, any k) into one ``PackedOperators``.
 
     All must share dtype and device. The gradient operators, frames and simplices are packed
-    when every mesh has them and they agree in shape (the same number d of gradient components,
-    ambient dimension, simplex dimension); otherwise the packed set holds none of that kind (a
-    batch that mixes surfaces and volumes can still diffuse, not take gradients).
+    when every mesh has them and they agree in shape (the same number d of gradient components
+    with frames of one shape (d, m), simplex dimension); otherwise the packed set holds none of
+    that kind (a batch that mixes surfaces and volumes, or surfaces in R^3 and flat meshes in
+    R^2, can still diffuse, not take gradients).
     """
     if isinstance(ops, Operators) or len(ops) == 0:
         raise ValueError("pack_operators takes a non-empty sequence of Operators")
@@ -224,15 +225,21 @@ def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
     )
     local = torch.arange(int(offsets[-1]), device=dev) - offsets[vert_to_mesh]
     optional: dict[str, Tensor | None] = {name: None for name in (*_OPTIONAL, "simplex_to_mesh")}
-    grads = [o.grad_values for o in ops]
-    if all(g is not None for g in grads) and len({g.shape[0] for g in grads if g is not None}) == 1:
-        optional["grad_values"] = torch.cat(grads, 1)  # type: ignore[arg-type]
     frames = [o.frames for o in ops]
-    if (
+    same_frames = (
         all(f is not None for f in frames)
         and len({f.shape[1:] for f in frames if f is not None}) == 1
-    ):
+    )
+    if same_frames:
         optional["frames"] = torch.cat(frames)  # type: ignore[arg-type]
+    grads = [o.grad_values for o in ops]
+    if (
+        all(g is not None for g in grads)
+        and len({g.shape[0] for g in grads if g is not None}) == 1
+        and (same_frames or all(f is None for f in frames))
+    ):  # the gradients' meaning is their frames': surfaces in R^3 and flat meshes in R^2 both
+        # have d = 2 but take different gradient features
+        optional["grad_values"] = torch.cat(grads, 1)  # type: ignore[arg-type]
     simplices = [o.simplices for o in ops]
     if (
         all(s is not None for s in simplices)

@@ -146,7 +146,8 @@ class DiffusionNetBlock(nn.Module):
             raise ValueError(
                 "with_gradient_features needs the gradient operator in ops: "
                 "compute_operators(..., gradients=True), the default (a packed batch holds it "
-                "when all its meshes have one with the same number of components)"
+                "when all its meshes have one with the same number of components and frames of "
+                "one shape: surfaces in R^3 and flat meshes in R^2 cannot share a batch)"
             )
         complex_form = ops.frames is not None and tuple(ops.frames.shape[1:]) == (2, 3)
         values = ops.grad_values.to(h.dtype)
