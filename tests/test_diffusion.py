@@ -95,6 +95,23 @@ def test_implicit_diffusion_is_backward_euler() -> None:
         np.testing.assert_allclose(y[:, c].numpy(), ref, rtol=1e-9, atol=1e-12)
 
 
+def test_diffusion_on_a_mesh_with_an_unreferenced_vertex() -> None:
+    # load_mesh keeps unreferenced vertices; both methods give them 0 and the rest as without
+    verts, tris = kuhn_mesh(2, k=4, jitter=0.2)
+    extra = torch.cat([verts, torch.tensor([[3.0, 3.0]], dtype=torch.float64)])
+    ops, ops_extra = tc.compute_operators(verts, tris, k=6), tc.compute_operators(extra, tris, k=6)
+    x = torch.randn(
+        extra.shape[0], 2, dtype=torch.float64, generator=torch.Generator().manual_seed(0)
+    )
+    t = torch.tensor([1e-3, 1e-1], dtype=torch.float64, requires_grad=True)
+    for diffuse in (implicit_diffusion, spectral_diffusion):
+        y = diffuse(x, t, ops_extra)
+        assert bool(torch.isfinite(y).all()) and bool((y[-1] == 0).all())
+        torch.testing.assert_close(y[:-1], diffuse(x[:-1], t, ops))
+        (grad,) = torch.autograd.grad(y.sum(), t)
+        assert bool(torch.isfinite(grad).all())
+
+
 @pytest.mark.parametrize("name", ["spot.obj", "octopus-low.mesh"])
 def test_spectral_and_implicit_agree_on_resolved_fields(name: str) -> None:
     _verts, _simplices, ops = _ops(name, k=40)

@@ -66,13 +66,18 @@ def implicit_diffusion(
     factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
     a factorisation of a 164k-vertex surface takes about 120 MB.
 
+    Vertices without simplices (zero mass) hold 0, as in spectral diffusion.
+
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators`` (one factorisation of the block-diagonal matrix); t (C,) -> like x.
     """
     _check(x, t, ops)
     mass = ops.mass.to(x.dtype)
-    m_on_pattern = ops.pattern.diagonal_values(mass)
     L = ops.L_values.to(x.dtype)
+    # a vertex without simplices (zero mass, an empty row of L) gets an identity row: its
+    # right-hand side is 0, so it holds 0, as in spectral diffusion
+    isolated = (mass <= 0) & (ops.pattern.diagonal(L.detach()) == 0)
+    m_on_pattern = ops.pattern.diagonal_values(mass + isolated.to(mass.dtype))
     rhs = mass[:, None] * x
     flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
     times, group = torch.unique(t.detach(), return_inverse=True)
