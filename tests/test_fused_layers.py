@@ -12,7 +12,7 @@ from conftest import kuhn_mesh
 from torch import nn
 
 import torchcotan as tc
-from torchcotan.nn import DiffusionNetBlock
+from torchcotan.nn import DiffusionNet, DiffusionNetBlock
 from torchcotan.nn._mlp import dropout_keep, mini_mlp
 
 
@@ -216,3 +216,22 @@ def test_block_runs_under_cpu_autocast() -> None:
     torch.testing.assert_close(
         out.float(), expected, rtol=0.05, atol=0.05 * float(expected.abs().max())
     )
+
+
+@pytest.mark.parametrize("method", ["spectral", "implicit"])
+def test_network_with_gradient_features_trains_under_cpu_autocast(method: str) -> None:
+    # the sparse products and solves take float32: reduced-precision operands are widened
+    ops = _small_ops().to(dtype=torch.float32)
+    torch.manual_seed(0)
+    net = DiffusionNet(4, 3, C_width=8, N_block=2, diffusion_method=method).eval()
+    x = torch.randn(ops.num_verts, 4, generator=_gen(11))
+    expected = net(x, ops).detach()
+    for dtype in (torch.bfloat16, torch.float16):
+        with torch.autocast("cpu", dtype=dtype):
+            out = net(x, ops)
+        assert bool(out.isfinite().all())
+        torch.testing.assert_close(
+            out.float(), expected, rtol=0.1, atol=0.05 * float(expected.abs().max())
+        )
+        grads = torch.autograd.grad(out.float().square().sum(), list(net.parameters()))
+        assert all(bool(g.isfinite().all()) for g in grads)

@@ -66,12 +66,15 @@ def implicit_diffusion(
     factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
     a factorisation of a 164k-vertex surface takes about 120 MB.
 
-    Vertices without simplices (zero mass) hold 0, as in spectral diffusion.
+    Vertices without simplices (zero mass) hold 0, as in spectral diffusion. float16 and
+    bfloat16 inputs (CPU autocast) are solved in float32 and returned in their dtype.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators`` (one factorisation of the block-diagonal matrix); t (C,) -> like x.
     """
     _check(x, t, ops)
+    if x.dtype in (torch.float16, torch.bfloat16):  # the sparse solver takes float32 / float64
+        return implicit_diffusion(x.float(), t.float(), ops, keep_factors).to(x.dtype)
     mass = ops.mass.to(x.dtype)
     L = ops.L_values.to(x.dtype)
     # a vertex without simplices (zero mass, an empty row of L) gets an identity row: its

@@ -149,7 +149,7 @@ class SparsityPattern:
         ``values_bar_p = ybar_row(p) . x_col(p)``.
         """
         xs = x if x.ndim == 2 else x[:, None]
-        y = _PatternMatmul.apply(values[None], xs, self)[:, 0]
+        y = _apply_matmul(values[None], xs, self)[:, 0]
         return y if x.ndim == 2 else y[:, 0]
 
     def matmul(self, values: Tensor, X: Tensor) -> Tensor:
@@ -166,8 +166,7 @@ class SparsityPattern:
             )
         if X.ndim != 2 or X.shape[0] != self.num_verts:
             raise ValueError(f"X must have shape ({self.num_verts}, C), got {tuple(X.shape)}")
-        out: Tensor = _PatternMatmul.apply(values, X, self)
-        return out
+        return _apply_matmul(values, X, self)
 
     def edge_positions(self, edges: Tensor) -> tuple[Tensor, Tensor]:
         """The positions (upper, lower) among the nnz values of the entries (lo, hi) and
@@ -306,6 +305,19 @@ class _Assemble(torch.autograd.Function):
             goff = goff + gdiag[:, p.edges[:, 0]] + gdiag[:, p.edges[:, 1]]
             return goff, None, None, None
         return goff, gdiag, None, None
+
+
+_REDUCED = (torch.float16, torch.bfloat16)
+
+
+def _apply_matmul(values: Tensor, X: Tensor, pattern: SparsityPattern) -> Tensor:
+    """``_PatternMatmul`` (V, d, C); float16 / bfloat16 operands (CPU autocast) are multiplied
+    in float32, which the kernels take, and the result returned in X's dtype."""
+    if values.dtype in _REDUCED or X.dtype in _REDUCED:
+        out: Tensor = _PatternMatmul.apply(values.float(), X.float(), pattern)
+        return out.to(X.dtype)
+    out = _PatternMatmul.apply(values, X, pattern)
+    return out
 
 
 class _PatternMatmul(torch.autograd.Function):

@@ -67,8 +67,10 @@ class DiffusionNetBlock(nn.Module):
         fused: run the MLP (and the complex gradient features) as hand-written autograd
             Functions (``nn._mlp.mini_mlp``): the same computation with fewer passes over
             memory, differentiable once and not under ``torch.func`` transforms. False runs
-            the autograd graph of the same layers (double backward, ``vmap``); an enabled
-            autocast does too.
+            the autograd graph of the same layers (double backward; ``vmap`` with spectral
+            diffusion and without gradient features: the vertex gradient's sparse product and
+            the sparse solves are differentiable once and take no ``torch.func`` transform);
+            an enabled autocast does too.
 
     Shape:
         x (V, C) with ``ops`` an ``Operators``; (B, V, C) for B fields on one mesh; or packed
