@@ -12,6 +12,7 @@ import torch
 from conftest import dense, kuhn_mesh, load
 
 import torchcotan as tc
+from torchcotan.functional import diffusion as diffusion_module
 from torchcotan.functional.diffusion import implicit_diffusion, spectral_diffusion
 
 
@@ -177,13 +178,40 @@ def test_implicit_diffusion_without_kept_factorisations() -> None:
     x = torch.randn(verts.shape[0], 3, dtype=torch.float64, requires_grad=True)
     t = torch.tensor([0.01, 0.02, 0.05], dtype=torch.float64, requires_grad=True)
     kept = implicit_diffusion(x, t, ops, keep_factors=True)
-    ops.pattern.factors.clear()
+    diffusion_module._FACTORS.clear()
     freed = implicit_diffusion(x, t, ops, keep_factors=False)
-    assert not ops.pattern.factors  # nothing held after the call
+    assert not diffusion_module._FACTORS.entries and not ops.pattern.factors  # nothing held
     torch.testing.assert_close(kept, freed)
     assert torch.autograd.gradcheck(
         lambda a, s: implicit_diffusion(a, s, ops, keep_factors=False), (x, t)
     )
+
+
+def test_kept_factorisations_are_bounded_and_reused(monkeypatch: pytest.MonkeyPatch) -> None:
+    made = []
+    original = diffusion_module.CholeskyFactor.on_pattern
+
+    def counting(pattern, values):  # type: ignore[no-untyped-def]
+        made.append(pattern)
+        return original(pattern, values)
+
+    monkeypatch.setattr(diffusion_module.CholeskyFactor, "on_pattern", staticmethod(counting))
+    monkeypatch.setattr(diffusion_module, "FACTOR_CACHE_SIZE", 6)
+    diffusion_module._FACTORS.clear()
+    meshes = [tc.compute_operators(*kuhn_mesh(2, k=3 + i, jitter=0.2), k=6) for i in range(4)]
+    t = torch.tensor([0.01, 0.02, 0.05], dtype=torch.float64)  # three factorisations a mesh
+    for ops in meshes:
+        implicit_diffusion(torch.ones(ops.num_verts, 3, dtype=torch.float64), t, ops)
+    assert len(made) == 12 and len(diffusion_module._FACTORS.entries) == 6
+    assert all(not ops.pattern.factors for ops in meshes)
+    # the two most recent meshes are still factored: calling them again factors nothing
+    for ops in meshes[2:]:
+        implicit_diffusion(torch.ones(ops.num_verts, 3, dtype=torch.float64), t, ops)
+    assert len(made) == 12
+    # another time is another factorisation; a dropped mesh's entries never alias a new one
+    implicit_diffusion(torch.ones(meshes[3].num_verts, 3, dtype=torch.float64), 3 * t, meshes[3])
+    assert len(made) == 15
+    diffusion_module._FACTORS.clear()
 
 
 def _denormals(x: torch.Tensor) -> int:

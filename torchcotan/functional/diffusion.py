@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import atexit
+import weakref
+from collections import OrderedDict
+from typing import Any
+
 import torch
 from torch import Tensor
 
-from ..linalg.cholesky import CholeskyFactor, cached_factor, spd_solve
+from ..linalg.cholesky import CholeskyFactor, spd_solve
+from ..linalg.pattern import SparsityPattern
 from ..operators import Operators, PackedOperators
 from .signatures import heat_decay
 
@@ -53,6 +59,40 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
 
 
+FACTOR_CACHE_SIZE = 16
+"""How many factorisations of ``M + t L`` implicit diffusion keeps between calls (all meshes
+together, least recently used dropped first)."""
+
+
+class _FactorCache:
+    """The most recently used factorisations, keyed by (pattern, time, dtype, device); a pattern
+    is held weakly (a dropped mesh frees its entries' use, and its id cannot alias another's)."""
+
+    def __init__(self) -> None:
+        self.entries: OrderedDict[tuple[int, float, torch.dtype, torch.device], Any] = OrderedDict()
+
+    def get(self, pattern: SparsityPattern, values: Tensor, time: float) -> CholeskyFactor:
+        key = (id(pattern), time, values.dtype, values.device)
+        hit = self.entries.get(key)
+        if hit is not None and hit[0]() is pattern and hit[1].matches(values):
+            self.entries.move_to_end(key)
+            factor: CholeskyFactor = hit[1]
+            return factor
+        factor = CholeskyFactor.on_pattern(pattern, values)
+        self.entries[key] = (weakref.ref(pattern), factor)
+        self.entries.move_to_end(key)
+        while len(self.entries) > max(FACTOR_CACHE_SIZE, 0):
+            self.entries.popitem(last=False)
+        return factor
+
+    def clear(self) -> None:
+        self.entries.clear()
+
+
+_FACTORS = _FactorCache()
+atexit.register(_FACTORS.clear)  # solver handles freed before the interpreter tears down
+
+
 def implicit_diffusion(
     x: Tensor, t: Tensor, ops: AnyOperators, keep_factors: bool | None = None
 ) -> Tensor:
@@ -61,10 +101,12 @@ def implicit_diffusion(
 
     Channels with equal times share one factorisation and one multi-right-hand-side solve (at
     initialisation all times are equal); each distinct time costs one factorisation.
-    ``keep_factors``: keep them (cached on ``ops.pattern`` while the times are unchanged, reused
-    by backward) or free each after its solve and factor again in backward (half the speed, one
-    factorisation in memory at a time). Default: keep when there are at most 8 distinct times;
-    a factorisation of a 164k-vertex surface takes about 120 MB.
+    ``keep_factors``: keep them for backward and for later calls with the same values (the
+    process keeps the ``FACTOR_CACHE_SIZE`` most recently used (mesh, time) factorisations,
+    whatever the number of meshes; backward holds its own) or free each after its solve and
+    factor again in backward (half the speed, one factorisation in memory at a time). Default:
+    keep when there are at most 8 distinct times; a factorisation of a 164k-vertex surface
+    takes about 120 MB.
 
     Vertices without simplices (zero mass) hold 0, as in spectral diffusion. float16 and
     bfloat16 inputs (CPU autocast) are solved in float32 and returned in their dtype.
@@ -89,9 +131,8 @@ def implicit_diffusion(
     for g in range(times.shape[0]):
         channels = (group == g).nonzero()[:, 0]
         values = m_on_pattern + times[g] * L
-        slot = f"diffusion-{g}"
         factor = (
-            cached_factor(ops.pattern, values, slot)
+            _FACTORS.get(ops.pattern, values, float(times[g]))
             if keep
             else CholeskyFactor.on_pattern(ops.pattern, values)
         )

@@ -148,6 +148,7 @@ class _SPDSolve(torch.autograd.Function):
         factor = ctx.factor
         if factor is None:
             factor = CholeskyFactor.on_pattern(ctx.pattern, values)
+        ctx.factor = None  # a graph kept alive after backward does not keep the factorisation
         Bbar = factor.solve(Xbar).to(Xbar.dtype)
         gvals = None
         if ctx.needs_input_grad[0]:
