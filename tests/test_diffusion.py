@@ -96,6 +96,32 @@ def test_implicit_diffusion_is_backward_euler() -> None:
         np.testing.assert_allclose(y[:, c].numpy(), ref, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["lumped", "full", "voronoi"])
+def test_spectral_diffusion_projects_with_the_eigenproblems_mass(kind: str) -> None:
+    # diffusing an eigenvector for time t multiplies it by exp(-lambda t): the projection must
+    # use the M the eigenvectors are orthonormal in
+    verts, tris = kuhn_mesh(2, k=4, jitter=0.2)
+    ops = tc.compute_operators(verts, tris, k=8, kind=kind)
+    assert (ops.mass_values is not None) == (kind == "full")
+    phi = ops.evecs[:, 1:4]
+    t = torch.tensor([0.01, 0.1, 1.0], dtype=torch.float64)
+    expected = phi * torch.exp(-ops.evals[1:4] * t)
+    torch.testing.assert_close(spectral_diffusion(phi, t, ops), expected)
+    # batched fields, a packed batch with a lumped mesh, a round trip through the state
+    torch.testing.assert_close(
+        spectral_diffusion(torch.stack([phi, 2 * phi]), t, ops),
+        torch.stack([expected, 2 * expected]),
+    )
+    other = tc.compute_operators(*kuhn_mesh(2, k=3, jitter=0.1), k=6)
+    packed = tc.pack_operators([ops, other])
+    x_other = other.evecs[:, :3]
+    out = spectral_diffusion(torch.cat([phi, x_other]), t, packed)
+    torch.testing.assert_close(out[: ops.num_verts], expected)
+    torch.testing.assert_close(out[ops.num_verts :], spectral_diffusion(x_other, t, other))
+    again = tc.Operators.from_state(ops.state())
+    torch.testing.assert_close(spectral_diffusion(phi, t, again), expected)
+
+
 def test_diffusion_on_a_mesh_with_an_unreferenced_vertex() -> None:
     # load_mesh keeps unreferenced vertices; both methods give them 0 and the rest as without
     verts, tris = kuhn_mesh(2, k=4, jitter=0.2)

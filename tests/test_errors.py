@@ -191,3 +191,19 @@ def test_pattern_assembly_checks_the_value_shapes() -> None:
     with pytest.raises(ValueError, match=rf"diag must have shape \(2, {p.num_verts}\)"):
         p.assemble(off, torch.ones(p.num_verts, dtype=torch.float64))
     assert p.assemble(off, torch.zeros(2, p.num_verts, dtype=torch.float64)).shape == (2, p.nnz)
+
+
+def test_counts_take_numpy_and_tensor_integers_and_reject_others(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    verts, tris = kuhn_mesh(2, k=3)
+    for k in (np.int64(5), torch.tensor(5), 5):
+        assert tc.compute_operators(verts, tris, k=k).k == 5
+        assert tc.laplacian_eigs(verts, tris, k).evals.shape == (5,)
+    for bad in (5.0, True, "5", torch.tensor(5.0)):
+        with pytest.raises(TypeError, match="k must be an int"):
+            tc.compute_operators(verts, tris, k=bad)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"verts must have shape \(V, m\) \(one mesh\)"):
+        tc.compute_operators(verts[None], tris, k=5)
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("")
+    with pytest.raises(ValueError, match="cache_dir must be a folder"):
+        tc.compute_operators(verts, tris, k=5, cache_dir=not_a_folder)

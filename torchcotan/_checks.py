@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from typing import Any
 
 import torch
@@ -47,6 +48,17 @@ def check_num_verts(num_verts: Any) -> int:
     if isinstance(num_verts, bool) or not isinstance(num_verts, int) or num_verts < 0:
         raise ValueError(f"num_verts must be a non-negative int, got {num_verts!r}")
     return num_verts
+
+
+def check_int(value: Any, name: str) -> int:
+    """An integer argument as a Python int: ints, numpy integers and integer 0-d tensors (anything
+    with ``__index__``) are taken; bools and other types raise a TypeError."""
+    if isinstance(value, bool) or (isinstance(value, Tensor) and value.is_floating_point()):
+        raise TypeError(f"{name} must be an int, got {value!r}")
+    try:
+        return operator.index(value)
+    except TypeError:
+        raise TypeError(f"{name} must be an int, got {_describe(value)}") from None
 
 
 def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tuple[Tensor, bool]:

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from .linalg.pattern import SparsityPattern
 
-_OPTIONAL = ("grad_values", "frames", "simplices")
+_OPTIONAL = ("grad_values", "frames", "simplices", "mass_values")
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -34,6 +34,8 @@ class Operators:
             (``functional.gradients.vertex_gradient_values``), or None.
         frames: (V, d, m) the frames its d components refer to, or None.
         simplices: (S, n + 1) the mesh's simplices (for outputs per simplex), or None.
+        mass_values: (nnz,) the full (consistent) mass matrix on ``pattern`` when the eigenpairs
+            are of that M (``compute_operators(kind="full")``), else None (M is ``diag(mass)``).
     """
 
     mass: Tensor
@@ -44,6 +46,7 @@ class Operators:
     grad_values: Tensor | None = None
     frames: Tensor | None = None
     simplices: Tensor | None = None
+    mass_values: Tensor | None = None
 
     @property
     def num_verts(self) -> int:
@@ -134,6 +137,8 @@ class PackedOperators:
             every vertex in the padded (B * V_max) layout.
         grad_values: (d, sum nnz_i) or None; frames: (sum V_i, d, m) or None.
         simplices: (sum S_i, n + 1) with vertex offsets, or None; simplex_to_mesh: (sum S_i,).
+        mass_values: (sum nnz_i,) the eigenproblems' mass matrices on ``pattern`` when some
+            mesh's is full (the others' diagonals), else None.
         sizes: V_i of every mesh.
     """
 
@@ -149,6 +154,7 @@ class PackedOperators:
     frames: Tensor | None = None
     simplices: Tensor | None = None
     simplex_to_mesh: Tensor | None = None
+    mass_values: Tensor | None = None
 
     @property
     def num_verts(self) -> int:
@@ -249,6 +255,13 @@ def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
         optional["simplices"] = torch.cat(simp)
         optional["simplex_to_mesh"] = torch.repeat_interleave(
             torch.arange(B, device=dev), torch.tensor([s.shape[0] for s in simp], device=dev)
+        )
+    if any(o.mass_values is not None for o in ops):
+        optional["mass_values"] = torch.cat(
+            [
+                o.mass_values if o.mass_values is not None else o.pattern.diagonal_values(o.mass)
+                for o in ops
+            ]
         )
     return PackedOperators(
         torch.cat([o.mass for o in ops]),

@@ -40,7 +40,8 @@ def _check(x: Tensor, t: Tensor, ops: AnyOperators) -> None:
 
 def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     """``Phi exp(-Lambda t_c) Phi^T M x_c`` per channel c: heat flow for time t_c, truncated to
-    the k eigenpairs of ``ops`` (decays below eps^2 are dropped, see ``heat_decay``).
+    the k eigenpairs of ``ops`` (decays below eps^2 are dropped, see ``heat_decay``); M is the
+    eigenproblem's (``ops.mass_values`` where it is full, else ``diag(ops.mass)``).
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators`` (two batched products over the padded eigenbases); t (C,) -> like x.
@@ -49,14 +50,26 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     if isinstance(ops, PackedOperators):
         B, Vmax, _ = ops.evecs.shape
         evecs = ops.evecs.to(x.dtype)
-        xm = ops.mass.to(x.dtype)[:, None] * x
+        xm = _mass_times(x, ops)
         padded = xm.new_zeros((B * Vmax, x.shape[1])).index_copy(0, ops.pad_index, xm)
         coefs = evecs.transpose(1, 2) @ padded.view(B, Vmax, -1)  # (B, k, C)
         out = evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)  # (B, Vmax, C)
         return out.reshape(B * Vmax, -1).index_select(0, ops.pad_index)
     evecs = ops.evecs.to(x.dtype)
-    coefs = evecs.T @ (ops.mass.to(x.dtype)[:, None] * x)  # (..., k, C)
+    coefs = evecs.T @ _mass_times(x, ops)  # (..., k, C)
     return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
+
+
+def _mass_times(x: Tensor, ops: AnyOperators) -> Tensor:
+    """M x with the eigenproblem's M: ``diag(mass)``, or the full matrix ``mass_values``."""
+    if ops.mass_values is None:
+        return ops.mass.to(x.dtype)[:, None] * x
+    values = ops.mass_values.to(x.dtype)
+    if x.ndim == 2:
+        return ops.pattern.matvec(values, x)
+    B, V, C = x.shape
+    flat = ops.pattern.matvec(values, x.permute(1, 0, 2).reshape(V, B * C))
+    return flat.reshape(V, B, C).permute(1, 0, 2)
 
 
 FACTOR_CACHE_SIZE = 16

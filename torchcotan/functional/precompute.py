@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .._checks import check_mass_kind, check_simplices
+from .._checks import check_int, check_mass_kind, check_simplices
 from ..linalg.pattern import SparsityPattern
 from ..operators import Operators
 from ..simplex_mesh import SimplexMesh
@@ -83,7 +83,10 @@ def compute_operators(
     Args:
         verts: (V, m) positions; simplices: (S, n + 1), any simplex dimension.
         k: number of eigenpairs (1 <= k <= V).
-        kind: mass matrix of the eigenproblem, "lumped" or "full" (``mass`` is always lumped).
+        kind: mass matrix of the eigenproblem: "lumped" (the default, DiffusionNet's),
+            "voronoi" (triangle meshes; ``mass`` is then its diagonal) or "full" (the consistent
+            P1 mass; ``mass`` stays lumped, for pooling and features, and ``mass_values`` holds
+            the full matrix, with which spectral diffusion projects onto the eigenbasis).
         cache_dir: if given, results are stored there under a content hash of the inputs and
             parameters, written atomically (a temporary file renamed into place), so concurrent
             writers (DataLoader workers) are safe. A cache file that cannot be read raises an
@@ -105,6 +108,12 @@ def compute_operators(
     simplices = check_simplices(simplices)
     if not isinstance(verts, Tensor):
         raise TypeError(f"verts must be a torch.Tensor, got {type(verts).__name__}")
+    if verts.ndim != 2:
+        raise ValueError(
+            f"verts must have shape (V, m) (one mesh), got {tuple(verts.shape)}: compute the "
+            "operators of each mesh of a batch on its own"
+        )
+    k = check_int(k, "k")
     if simplices.shape[0] == 0:
         raise ValueError(
             f"simplices must hold at least one simplex, got shape {tuple(simplices.shape)}: a "
@@ -115,6 +124,8 @@ def compute_operators(
         raise ValueError(f'robust=True uses lumped masses: kind must be "lumped", got {kind!r}')
     path = None
     if cache_dir is not None:
+        if Path(cache_dir).exists() and not Path(cache_dir).is_dir():
+            raise ValueError(f"cache_dir must be a folder, got the file {str(cache_dir)!r}")
         key = _cache_key(verts, simplices, k, kind, gradients, robust)
         path = Path(cache_dir) / f"{key}.pt"
         if path.is_file():
@@ -127,6 +138,7 @@ def compute_operators(
                     "it is damaged or was written by another version of torchcotan"
                 ) from None
             return ops.to(device=verts.device)
+    mass_values = None
     with torch.no_grad(), _one_thread_below(int(simplices.shape[0])):
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
         if robust:
@@ -137,6 +149,10 @@ def compute_operators(
         else:
             pattern = mesh.pattern
             L_values, mass = mesh.operator_values(verts)
+            if kind == "voronoi":  # the diagonal of the eigenproblem is the one to project with
+                mass = mesh.operator_values(verts, kind).mass
+            if kind == "full":
+                mass_values = mesh.operator_values(verts, kind).mass
             if verts.dtype == torch.float64 and kind == "lumped":  # already what the solve takes
                 diag = pattern.diagonal_values(mass)
                 evals, evecs = pattern_eigs(pattern, L_values, diag, k)[:2]
@@ -149,7 +165,9 @@ def compute_operators(
             if pattern is not mesh.pattern:
                 grad = torch.stack([mesh.pattern.transfer(g, pattern) for g in grad])
             frames = frames.to(verts.dtype)
-    ops = Operators(mass, L_values, pattern, evals, evecs, grad, frames, mesh.simplices)
+    ops = Operators(
+        mass, L_values, pattern, evals, evecs, grad, frames, mesh.simplices, mass_values
+    )
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pt")

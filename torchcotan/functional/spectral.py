@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
-from .._checks import check_mass_kind
+from .._checks import check_int, check_mass_kind
 from ..linalg.eigsh import SolveInfo, generalized_eigsh
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
@@ -140,7 +140,8 @@ def laplacian_eigs(
     """
     check_mass_kind(kind)
     mesh = as_mesh(verts, simplices)
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+    k = check_int(k, "k")
+    if k < 1:
         raise ValueError(f"k must be a positive int, got {k!r}")
     if k > mesh.num_verts:
         raise ValueError(f"k must be at most the number of vertices ({mesh.num_verts}), got {k}")
@@ -160,7 +161,8 @@ def pattern_eigs(
 ) -> Eigenpairs:
     """``laplacian_eigs`` for any L and M given by their values (nnz,) on a pattern (the robust
     operators, for instance), float64; differentiable w.r.t. both (see ``laplacian_eigs``)."""
-    if isinstance(k, bool) or not isinstance(k, int) or not 1 <= k <= pattern.num_verts:
+    k = check_int(k, "k")
+    if not 1 <= k <= pattern.num_verts:
         raise ValueError(f"k must be an int in [1, {pattern.num_verts}], got {k!r}")
     diag = pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
