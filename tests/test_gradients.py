@@ -175,6 +175,21 @@ def test_surface_frames_ignore_a_minority_of_flipped_faces() -> None:
     torch.testing.assert_close(messy_ops.grad_values, ops.grad_values)
 
 
+def test_curve_tangents_ignore_segments_listed_backwards() -> None:
+    # a helix with 30% of its segments reversed: the directions' sum cancels to a vector across
+    # the curve at each flipped joint; orienting the chain first gives the same tangents
+    t = torch.linspace(0, 2 * math.pi, 41, dtype=torch.float64)[:-1]
+    verts = torch.stack([t.cos(), t.sin(), 0.1 * t], 1)
+    segments = torch.stack([torch.arange(40), (torch.arange(40) + 1) % 40], 1)[:-1]
+    flipped = torch.rand(39, generator=torch.Generator().manual_seed(0)) < 0.3
+    messy = torch.where(flipped[:, None], segments[:, [1, 0]], segments)
+    torch.testing.assert_close(vertex_frames(verts, messy), vertex_frames(verts, segments))
+    # a junction of three segments takes the principal direction of its segments
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [-1, 0.01, 0], [0, 1, 0]], dtype=torch.float64)
+    F = vertex_frames(verts, torch.tensor([[0, 1], [2, 0], [0, 3]]))
+    assert float(F[0, 0, 0].abs()) > 0.99
+
+
 def test_frames_of_a_moebius_strip_are_normal_to_its_faces() -> None:
     from test_topology import _moebius
 

@@ -112,8 +112,10 @@ def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
 
     - n = m (triangles in R^2, tets in R^3): the ambient axes (d = m).
     - n = 1 (curves): d = 1, the unit tangent, the volume-weighted sum of the incident segments'
-      directions (p_b - p_a for a segment (a, b)); where those cancel (segments of opposite
-      orientation meet), the principal direction of the incident segments.
+      directions (p_b - p_a for a segment (a, b)), after reversing the segments that run
+      against their neighbours (``topology.orient``: each chain keeps the direction most of
+      its length has); at junctions of three or more segments and where the sum cancels, the
+      principal direction of the incident segments.
     - n = 2, m = 3 (surfaces): d = 2, rows (e_1, e_2) with ``e_1 x e_2 = N``. N is the
       area-weighted sum of the face normals (``(p_1 - p_0) x (p_2 - p_0)``, so the faces'
       winding sets its side). Faces whose winding disagrees with their neighbours' are first
@@ -152,11 +154,16 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     default = torch.eye(n, m, dtype=x.dtype, device=dev).expand(V, n, m)
     if n == 1:
         t = E[:, 0]
+        junction = torch.zeros(V, dtype=torch.bool, device=dev)
+        if not _consistent_curve(s, V):  # orient first: segments then follow each other
+            o = orient(s, weights=vol)
+            t = torch.where(o.flips[:, None], -t, t)
+            junction[o.facets.faces[o.conflicts].reshape(-1)] = True
         summed = x.new_zeros((V, m)).index_add(0, flat, t.repeat_interleave(k, 0))
         length = vol.new_zeros(V).index_add(0, flat, vol.repeat_interleave(k))
-        ok = summed.norm(dim=1) > 1e-3 * length
+        ok = (summed.norm(dim=1) > 1e-3 * length) & ~junction
         frame = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        frame = _principal_where(~ok, frame, E, vol, s, 1)[:, None, :]
+        frame = _principal_where(~ok, frame, E, vol, s, 1, summed)[:, None, :]
     elif n == 2 and m == 3:
         normal = torch.linalg.cross(E[:, 0], E[:, 1])  # |.| = 2 area
         seam = torch.zeros(V, dtype=torch.bool, device=dev)
@@ -209,6 +216,15 @@ def _principal_where(
     if side is not None:
         axis = torch.where((axis * side).sum(1, keepdim=True) < 0, -axis, axis)
     return torch.where(bad[:, None], axis, axes)
+
+
+def _consistent_curve(segments: Tensor, V: int) -> bool:
+    """Whether every vertex of the curve has at most two segments, one in and one out where it
+    has two."""
+    out = torch.bincount(segments[:, 0], minlength=V)
+    into = torch.bincount(segments[:, 1], minlength=V)
+    both = out + into
+    return not bool(((both > 2) | ((both == 2) & (out != 1))).any())
 
 
 def _consistently_oriented(mesh: SimplexMesh) -> bool:
