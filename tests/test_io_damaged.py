@@ -310,3 +310,58 @@ def test_reading_xdmf_without_h5py(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         ValueError, match=r"reading \.xdmf needs the h5py package: pip install h5py"
     ):
         load_mesh(path)
+
+
+# ----------------------------------------------------------------------------- review findings
+def test_a_byte_order_mark_is_not_part_of_the_first_line(tmp_path: Path) -> None:
+    obj = tmp_path / "bom.obj"
+    obj.write_bytes("\ufeffv 9 9 9\nv 0 0 0\nv 1 0 0\nv 0 1 0\nf 2 3 4\n".encode())
+    verts, faces = load_mesh(obj)  # the first vertex was dropped and every index shifted
+    assert verts.shape == (4, 3) and verts[0].tolist() == [9.0, 9.0, 9.0]
+    assert faces.tolist() == [[1, 2, 3]]
+    off = tmp_path / "bom.off"
+    off.write_bytes("\ufeffOFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n".encode())
+    assert load_mesh(off)[1].tolist() == [[0, 1, 2]]
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".vtk", ".mesh", ".vtu"])
+def test_an_empty_file_read_by_meshio_raises_instead_of_exiting(
+    tmp_path: Path, suffix: str
+) -> None:
+    path = tmp_path / f"empty{suffix}"
+    path.write_bytes(b"")
+    with pytest.raises(ValueError, match="empty"):  # meshio's reader calls sys.exit(1)
+        load_mesh(path)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".off"])
+def test_an_index_beyond_64_bits_is_a_parse_error(tmp_path: Path, suffix: str) -> None:
+    path = tmp_path / f"big{suffix}"
+    big = "99999999999999999999"
+    text = (
+        f"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 {big}\n"
+        if suffix == ".obj"
+        else f"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 {big}\n"
+    )
+    path.write_text(text)
+    with pytest.raises(ValueError, match="could not be parsed"):
+        load_mesh(path)
+
+
+def test_gltf_scene_nodes_are_placed_by_their_transforms(tmp_path: Path) -> None:
+    import trimesh
+
+    box = trimesh.creation.box()
+    scene = trimesh.Scene()
+    for name, x in (("a", 10.0), ("b", -10.0)):  # one geometry, placed twice
+        scene.add_geometry(
+            box,
+            node_name=name,
+            geom_name="box",
+            transform=trimesh.transformations.translation_matrix([x, 0, 0]),
+        )
+    path = tmp_path / "scene.glb"
+    scene.export(path)
+    verts, faces = load_mesh(path)
+    assert verts.shape == (16, 3) and faces.shape == (24, 3)
+    assert sorted({round(float(x), 6) for x in verts[:, 0]}) == [-10.5, -9.5, 9.5, 10.5]

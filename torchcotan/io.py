@@ -227,7 +227,7 @@ def _text(p: Path) -> str:
     if b"\x00" in data:
         raise _cannot_parse(p, "it holds binary data, not text")
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8-sig")  # a byte order mark is not part of the first line
     except UnicodeDecodeError:
         return data.decode("latin-1")
 
@@ -268,7 +268,10 @@ def _read_obj(p: Path) -> _Read:
         positions = np.array(verts, dtype=np.float64)
     except ValueError:
         raise _cannot_parse(p, "vertex coordinates must be numbers") from None
-    simplices = np.array(faces, dtype=np.int64).reshape(-1, 3)
+    try:
+        simplices = np.array(faces, dtype=np.int64).reshape(-1, 3)
+    except OverflowError:
+        raise _cannot_parse(p, "a face index does not fit in 64 bits") from None
     return _Read(positions, simplices, {"triangle": len(faces)}, "triangle")
 
 
@@ -337,7 +340,7 @@ def _off_faces(p: Path, rows: list[tuple[int, str]]) -> np.ndarray:
     if all(len(values) == 4 for values in split):  # the common layout, "3 i j k": one conversion
         try:
             table = np.array(split, dtype=np.int64).reshape(-1, 4)
-        except ValueError:
+        except (ValueError, OverflowError):  # the row by row reading below says which line
             table = np.zeros((0, 4), dtype=np.int64)
         if len(table) == len(rows) and (table[:, 0] == 3).all():
             return table[:, 1:]
@@ -359,7 +362,12 @@ def _off_faces(p: Path, rows: list[tuple[int, str]]) -> np.ndarray:
         if corners > 3:
             polygons += 1
         else:
-            faces[j] = listed
+            try:
+                faces[j] = listed
+            except OverflowError:
+                raise _cannot_parse(
+                    p, f"line {number}: a face index does not fit in 64 bits"
+                ) from None
     if polygons:
         raise _polygons(p, polygons)
     return faces
@@ -377,20 +385,34 @@ def _read_trimesh(p: Path) -> _Read:
         loaded: Any = trimesh.load(p, process=False, skip_materials=True)
     except Exception as err:  # trimesh raises many kinds; say which file and why
         raise _cannot_parse(p, f"{type(err).__name__}: {err}") from err
-    parts = list(loaded.geometry.values()) if isinstance(loaded, trimesh.Scene) else [loaded]
-    parts = [part for part in parts if hasattr(part, "faces")]
+    if isinstance(loaded, trimesh.Scene):  # every node that places a geometry, transformed
+        placed = [loaded.graph[node] for node in loaded.graph.nodes_geometry]
+        parts = [(loaded.geometry[name], transform) for transform, name in placed]
+    else:
+        parts = [(loaded, None)]
+    parts = [(part, tf) for part, tf in parts if hasattr(part, "faces")]
     if not parts:
         raise ValueError(f"{str(p)!r} holds an empty mesh (no faces)")
-    corners = sum(len(part.vertices) for part in parts)
+    corners = sum(len(part.vertices) for part, _ in parts)
     if stl:  # a triangle soup: every corner stored apart
-        for part in parts:
+        for part, _ in parts:
             part.merge_vertices(merge_tex=True, merge_norm=True)
-    offsets = np.cumsum([0] + [len(part.vertices) for part in parts])
-    verts = np.concatenate([np.asarray(part.vertices, dtype=np.float64) for part in parts])
+    offsets = np.cumsum([0] + [len(part.vertices) for part, _ in parts])
+    verts = np.concatenate(
+        [
+            np.asarray(
+                part.vertices
+                if tf is None
+                else trimesh.transformations.transform_points(part.vertices, tf),
+                dtype=np.float64,
+            )
+            for part, tf in parts
+        ]
+    )
     faces = np.concatenate(
         [
             np.asarray(part.faces, dtype=np.int64).reshape(-1, 3) + off
-            for part, off in zip(parts, offsets, strict=False)
+            for (part, _), off in zip(parts, offsets, strict=False)
         ]
     )
     return _Read(
@@ -421,7 +443,8 @@ def _read_meshio(p: Path) -> _Read:
         _need_h5py("reading")
     try:
         m = meshio.read(p)
-    except Exception as err:  # meshio raises ReadError, but also ValueError/KeyError on bad files
+    except (Exception, SystemExit) as err:  # ReadError, ValueError, KeyError on bad files; and
+        # meshio's reader calls sys.exit(1) on some (an empty .ply, .vtk or .mesh)
         if p.suffix.lower() in _FORMAT_NAMES:
             raise _cannot_parse(p, f"{type(err).__name__}: {err}") from err
         raise ValueError(
