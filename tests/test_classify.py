@@ -168,6 +168,15 @@ def test_cli_reports_bad_inputs(
     torch.save({"something": 1}, junk)
     assert main(["evaluate", str(shapes), "--model", str(junk)]) == 2
     assert "not a classifier saved by train" in capsys.readouterr().err
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(np.random.default_rng(0).bytes(300))
+    assert main(["evaluate", str(shapes), "--model", str(garbage), "--no-progress"]) == 2
+    assert "as a model file" in capsys.readouterr().err
+    # an --out that cannot be written is refused before any work (training used to end in it)
+    for out in (tmp_path, junk / "model.pt"):
+        assert main(["train", str(shapes), "--out", str(out), "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "--out must be a file path" in err or "is a file, not a folder" in err
     with pytest.raises(ValueError, match="dropout"):
         Config(dropout=1.5)
 

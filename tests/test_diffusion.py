@@ -58,6 +58,11 @@ def test_corrupt_cache_raises(tmp_path: Path) -> None:
         ValueError, match=r"cannot read the operator cache file .*\(delete it to recompute\)"
     ):
         tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+    rng = np.random.default_rng(0)
+    for _ in range(40):  # random bytes: torch.load raised IndexError on some
+        path.write_bytes(rng.bytes(int(rng.integers(1, 2000))))
+        with pytest.raises(ValueError, match=r"cannot read the operator cache file"):
+            tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
 
 
 def test_operators_pickle_and_move() -> None:

@@ -218,6 +218,16 @@ def test_bad_input_exits_2(data: Path, tmp_path: Path) -> None:
         str(tmp_path / "none.pt"),
     )
     assert rc == 2 and "model file not found" in err
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(bytes(range(256)) * 2)
+    rc, _, err = _run(
+        "evaluate", str(data / "meshes"), "--seg", str(data / "seg"), "--model", str(garbage)
+    )
+    assert rc == 2 and "as a model file" in err
+    rc, _, err = _run(
+        "train", str(data / "meshes"), "--seg", str(data / "seg"), "--out", str(tmp_path)
+    )
+    assert rc == 2 and "--out must be a file path" in err
     with pytest.raises(ValueError, match=r"wks must be >= 0"):
         SegConfig(wks=-1)
 

@@ -385,6 +385,7 @@ def _read_trimesh(p: Path) -> _Read:
         loaded: Any = trimesh.load(p, process=False, skip_materials=True)
     except Exception as err:  # trimesh raises many kinds; say which file and why
         raise _cannot_parse(p, f"{type(err).__name__}: {err}") from err
+    parts: list[tuple[Any, Any]]
     if isinstance(loaded, trimesh.Scene):  # every node that places a geometry, transformed
         placed = [loaded.graph[node] for node in loaded.graph.nodes_geometry]
         parts = [(loaded.geometry[name], transform) for transform, name in placed]

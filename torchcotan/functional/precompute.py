@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import pickle
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -132,7 +131,7 @@ def compute_operators(
             try:
                 state = torch.load(path, weights_only=True)
                 ops = Operators.from_state(state)
-            except (RuntimeError, EOFError, OSError, pickle.UnpicklingError, KeyError):
+            except Exception:  # torch.load raises many kinds on a damaged file
                 raise ValueError(
                     f"cannot read the operator cache file {str(path)!r} (delete it to recompute): "
                     "it is damaged or was written by another version of torchcotan"

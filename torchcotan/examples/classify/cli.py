@@ -121,7 +121,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             result = evaluate(args.data_dir, model=args.model, include_all=args.all, **common)
             print(result.report())
-    except (FileNotFoundError, ValueError) as err:
+    except (OSError, ValueError) as err:  # FileNotFoundError is an OSError
         print(f"classify: {err}", file=sys.stderr)
         return 2
     return 0

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from typing import TypeVar
+from pathlib import Path
+from typing import Any, TypeVar
 
 import torch
 
@@ -46,3 +48,39 @@ def progress_bar(items: Iterable[_T], total: int, desc: str, enabled: bool) -> I
         yield from bar
     finally:
         bar.close()
+
+
+def check_output_path(out: str | os.PathLike[str] | None) -> None:
+    """Refuse, before any work, a model path that cannot be written: a folder, a path under a
+    file, or a folder without write permission (training would end in the error and lose the
+    model)."""
+    if out is None:
+        return
+    path = Path(out)
+    if path.is_dir():
+        raise ValueError(f"--out must be a file path, got the folder {str(path)!r}")
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {str(path)!r}: {str(parent)!r} is a file, not a folder")
+    if not os.access(parent, os.W_OK):
+        raise ValueError(f"cannot write {str(path)!r}: the folder {str(parent)!r} is not writable")
+
+
+def read_model_file(path: str | os.PathLike[str], fmt: str, what: str) -> dict[str, Any]:
+    """A checkpoint saved with format tag ``fmt``; a missing file raises FileNotFoundError, an
+    unreadable one or another format a ValueError that names the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {str(path)!r}")
+    try:
+        ckpt = torch.load(path, weights_only=True)
+    except Exception as err:  # torch.load raises many kinds on a damaged or foreign file
+        raise ValueError(
+            f"cannot read {str(path)!r} as a model file ({type(err).__name__}: {err})"
+        ) from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
+        got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
+        raise ValueError(f"{str(path)!r} is not a {what} (expected format {fmt!r}, got {got!r})")
+    return ckpt

@@ -16,7 +16,7 @@ from .config import Config
 from .data import file_digest, read_labels, split_per_category
 from .model import MeshClassifier
 from .preprocess import Sample, prepare, usable_cache_dir
-from .runtime import progress_bar, torch_threads
+from .runtime import check_output_path, progress_bar, read_model_file, torch_threads
 
 FORMAT = "torchcotan-classify-1"
 
@@ -140,6 +140,7 @@ def train(
     ``threads``: torch threads for the run (None: leave them), see ``torch_threads``.
     """
     config = config or Config()
+    check_output_path(out)
     say: Callable[[str], object] = print if verbose else _quiet
     entries = read_labels(
         data_dir, labels, file_column, category_column, categories, max_per_category
@@ -206,15 +207,7 @@ def load_checkpoint(
     if isinstance(model, dict):
         ckpt = model
     else:
-        path = Path(model)
-        if not path.is_file():
-            raise FileNotFoundError(f"model file not found: {str(path)!r}")
-        ckpt = torch.load(path, weights_only=True)
-        if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-            got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-            raise ValueError(
-                f"{str(path)!r} is not a classifier saved by train (expected format {FORMAT!r}, got {got!r})"
-            )
+        ckpt = read_model_file(model, FORMAT, "classifier saved by train")
     known = {f.name for f in fields(Config)}
     stored = {k: v for k, v in ckpt["config"].items() if k in known}
     stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes

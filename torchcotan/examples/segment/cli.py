@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             result = evaluate(args.mesh_dir, model=args.model, include_all=args.all, **common)
             print(result.report())
-    except (FileNotFoundError, ValueError) as err:
+    except (OSError, ValueError) as err:  # FileNotFoundError is an OSError
         print(f"segment: {err}", file=sys.stderr)
         return 2
     return 0

@@ -14,7 +14,7 @@ from torch import Tensor
 
 from ..classify.data import file_digest, read_labels, split_per_category
 from ..classify.preprocess import usable_cache_dir
-from ..classify.runtime import progress_bar, torch_threads
+from ..classify.runtime import check_output_path, progress_bar, read_model_file, torch_threads
 from .config import SegConfig
 from .data import read_parts
 from .model import PartSegmenter
@@ -128,6 +128,7 @@ def train(
     label files that cannot be used are reported and skipped.
     """
     config = config or SegConfig()
+    check_output_path(out)
     say: Callable[..., object] = print if verbose else _quiet
     entries = read_labels(
         data_dir, labels, categories=categories, max_per_category=max_per_category
@@ -182,15 +183,7 @@ def load_model(
     if isinstance(model, dict):
         ckpt = model
     else:
-        path = Path(model)
-        if not path.is_file():
-            raise FileNotFoundError(f"model file not found: {str(path)!r}")
-        ckpt = torch.load(path, weights_only=True)
-        if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
-            got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
-            raise ValueError(
-                f"{str(path)!r} is not a model saved by segment train (format {got!r})"
-            )
+        ckpt = read_model_file(model, FORMAT, "model saved by segment train")
     known = {f.name for f in fields(SegConfig)}
     stored = {k: v for k, v in ckpt["config"].items() if k in known}
     stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes
