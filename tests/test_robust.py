@@ -301,3 +301,39 @@ def test_quality_counts_what_the_robust_path_repairs() -> None:
         > 0
     )
     assert r.robust_flips == robust_triangulation(verts, faces).flips > 0
+
+
+def test_robust_laplacian_of_a_fin_in_the_plane_and_beyond_r3() -> None:
+    # three triangles on one edge: the tufted cover orders them by angle around the edge, which
+    # needs a plane orthogonal to it (2-D positions crashed in a cross product)
+    faces = torch.tensor([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
+    flat = torch.tensor([[0, 0], [1, 0], [0.5, 1], [0.5, -1], [0.5, 0.5]], dtype=torch.float64)
+    in_3d = torch.cat([flat, torch.zeros(5, 1, dtype=torch.float64)], 1)
+    L2, M2 = tc.robust_laplacian(flat, faces)
+    L3, M3 = tc.robust_laplacian(in_3d, faces)
+    torch.testing.assert_close(L2.to_dense(), L3.to_dense())
+    torch.testing.assert_close(M2.to_dense(), M3.to_dense())
+    q, _ = np.linalg.qr(np.random.default_rng(0).normal(size=(5, 5)))
+    in_5d = torch.cat([in_3d, torch.zeros(5, 2, dtype=torch.float64)], 1) @ torch.from_numpy(q)
+    L5 = tc.robust_laplacian(in_5d, faces)[0].to_dense()
+    assert bool(torch.isfinite(L5).all())
+    torch.testing.assert_close(L5, L5.T)
+    torch.testing.assert_close(L5.sum(1), torch.zeros(5, dtype=torch.float64), atol=1e-12, rtol=0)
+    assert float(torch.linalg.eigvalsh(L5).min()) > -1e-12
+    ops = tc.compute_operators(flat, faces, k=3, robust=True)
+    assert abs(float(ops.evals[0])) < 1e-10 and bool((ops.evals[1:] > 0).all())
+
+
+def test_exactly_degenerate_faces_get_zero_weight_and_mass() -> None:
+    # side lengths (1, 4, 1) violate the triangle inequality, a collinear face has zero area:
+    # the docstring's zero weight and mass (the clamped square root gave 1e-154 and weights 1e153)
+    tri = intrinsic_delaunay(
+        torch.tensor([[1.0, 4.0, 1.0]], dtype=torch.float64),
+        torch.tensor([[0, 1, 2]]),
+        lengths=True,
+    )
+    w, m, _ = operators_of(tri)
+    assert bool((w == 0).all()) and bool((m == 0).all())
+    collinear = torch.tensor([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=torch.float64)
+    L, M = tc.robust_laplacian(collinear, torch.tensor([[0, 1, 2]]), mollify_factor=0)
+    assert bool(torch.isfinite(L.to_dense()).all()) and float(M.to_dense().diagonal().min()) > 1e-6

@@ -291,6 +291,29 @@ def tufted_cover(
     return cover_faces, elen, twin, eid
 
 
+def _edge_normal_plane(axis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal (b1, b2) (E, m) orthogonal to the unit ``axis`` (E, m), m >= 3, in which the
+    faces around a non-manifold edge are ordered by angle: in R^3 the plane orthogonal to the
+    edge (b2 = axis x b1); beyond, the plane that the first two suitable coordinate axes span
+    after removing the edge direction (one fixed choice per edge, so every face around it
+    is ordered in the same plane)."""
+    E, m = axis.shape
+    eye = np.eye(m)
+    ref = np.where(np.abs(axis[:, :1]) < 0.9, eye[0], eye[1])
+    b1 = ref - (ref * axis).sum(1, keepdims=True) * axis
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    if m == 3:
+        return b1, np.cross(axis, b1)
+    # the coordinate axis least along axis and b1, made orthogonal to both
+    rest = np.abs(axis) + np.abs(b1)
+    rest[np.arange(E), np.argmax(np.abs(ref), axis=1)] = np.inf
+    ref2 = eye[np.argmin(rest, axis=1)]
+    b2 = ref2 - (ref2 * axis).sum(1, keepdims=True) * axis
+    b2 -= (b2 * b1).sum(1, keepdims=True) * b1
+    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+    return b1, b2
+
+
 def _cover(
     faces: Tensor, sq: Tensor, pos: Tensor | None
 ) -> tuple[Tensor, Tensor, np.ndarray, np.ndarray, np.ndarray]:
@@ -305,15 +328,14 @@ def _cover(
     multi = counts[edge_of] > 2
     if pos is not None and multi.any():
         p = pos[0].detach().to(torch.float64).cpu().numpy()
+        if p.shape[1] == 2:  # the plane in R^3: the faces around an edge lie on its two sides
+            p = np.concatenate([p, np.zeros((p.shape[0], 1))], 1)
         hs = np.flatnonzero(multi)
         e = edge_of[hs]
         tail, tip = p[lo[e]], p[hi[e]]
         axis = tip - tail
         axis /= np.linalg.norm(axis, axis=1, keepdims=True)
-        ref = np.where(np.abs(axis[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
-        b1 = ref - (ref * axis).sum(1, keepdims=True) * axis
-        b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
-        b2 = np.cross(axis, b1)
+        b1, b2 = _edge_normal_plane(axis)
         opposite = f.reshape(-1)[(hs // 3) * 3 + (hs % 3 + 2) % 3]
         out = p[opposite] - tail
         out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-300)
@@ -441,9 +463,12 @@ def operators_of(tri: IntrinsicTriangulation) -> tuple[Tensor, Tensor, SimplexMe
     """
     sq = tri.sq_lengths if tri.sq_lengths.ndim == 3 else tri.sq_lengths[None]
     side = _safe_sqrt(sq)  # (B, F, 3) in simplex_edge_order(2): 01, 02, 12
-    area = _heron(side[..., 0], side[..., 1], side[..., 2])
-    ok = area > 0
-    safe = torch.where(ok, area, 1.0)
+    a, b, c = side.unbind(-1)
+    half = 0.5 * (a + b + c)
+    heron = half * (half - a) * (half - b) * (half - c)  # area^2; <= 0 where degenerate
+    ok = heron > 0  # (the clamped square root of _heron is never 0: it cannot tell)
+    safe = torch.sqrt(torch.where(ok, heron, 1.0))
+    area = safe
     # the weight of pair (a, b) is the cotan at the third corner: opposite sides 01, 02, 12
     local = torch.stack(
         [
