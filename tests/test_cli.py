@@ -174,6 +174,7 @@ def test_render_creates_the_output_folders(tmp_path: Path) -> None:
         (["features", "--wks", "-2"], "--wks must be an integer >= 0, got -2"),
         (["features", "--workers", "0"], "--workers must be an integer >= 1, got 0"),
         (["render", "--k", "1"], "--k must be an integer >= 2, got 1"),
+        (["features", "--cache", __file__], "--cache must be a folder, got the file"),
     ],
 )
 def test_bad_arguments_exit_2(
@@ -299,3 +300,12 @@ def test_features_robust_matches_the_robust_operators(tmp_path: Path) -> None:
         np.testing.assert_allclose(z["mass"], M.to_dense().diagonal().numpy(), rtol=1e-12)
         ref = tc.compute_operators(verts, faces, k=12, robust=True)
         np.testing.assert_allclose(z["evals"], ref.evals.numpy(), rtol=1e-9, atol=1e-9)
+
+
+def test_render_refuses_an_out_without_a_picture_suffix(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for out in (tmp_path / "noext", tmp_path):  # matplotlib wrote noext.png and DIR.png
+        assert main(["render", "--out", str(out)]) == 2
+        assert "out must" in capsys.readouterr().err
+    assert not (tmp_path / "noext.png").exists() and not Path(str(tmp_path) + ".png").exists()

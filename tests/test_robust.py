@@ -337,3 +337,9 @@ def test_exactly_degenerate_faces_get_zero_weight_and_mass() -> None:
     collinear = torch.tensor([[0.0, 0, 0], [1, 0, 0], [2, 0, 0]], dtype=torch.float64)
     L, M = tc.robust_laplacian(collinear, torch.tensor([[0, 1, 2]]), mollify_factor=0)
     assert bool(torch.isfinite(L.to_dense()).all()) and float(M.to_dense().diagonal().min()) > 1e-6
+
+
+def test_robust_laplacian_refuses_a_batch() -> None:
+    verts, faces = load("spot.obj")
+    with pytest.raises(ValueError, match=r"robust_laplacian takes verts of shape \(V, m\)"):
+        tc.robust_laplacian(torch.stack([verts, verts]), faces)  # returned the first mesh's only

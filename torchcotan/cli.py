@@ -47,6 +47,9 @@ def _check_args(args: argparse.Namespace) -> None:
         value = getattr(args, name, None)
         if value is not None and value < low:
             raise ValueError(f"--{name} must be an integer >= {low}, got {value}")
+    cache = getattr(args, "cache", None)
+    if cache is not None and os.path.exists(cache) and not os.path.isdir(cache):
+        raise ValueError(f"--cache must be a folder, got the file {cache!r}")
 
 
 def _info(path: str | None) -> int:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -383,5 +384,16 @@ def render(
     **options: Any,
 ) -> None:
     """Write ``render_figure(verts, simplices, **options)`` to ``out`` at ``dpi`` (its folder must
-    exist; the CLI creates it)."""
-    render_figure(verts, simplices, **options).savefig(out, dpi=dpi)
+    exist; the CLI creates it). The suffix picks the format (.png, .pdf, .svg, ...)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    path = Path(out)
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.is_dir():
+        raise ValueError(f"out must be a picture file, got the folder {str(path)!r}")
+    if path.suffix.lower().lstrip(".") not in formats:
+        raise ValueError(
+            f"out must end in a picture format's suffix ({', '.join(sorted('.' + f for f in formats))}), "
+            f"got {str(path)!r}"
+        )
+    render_figure(verts, simplices, **options).savefig(path, dpi=dpi)

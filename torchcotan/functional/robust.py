@@ -514,6 +514,11 @@ def robust_laplacian(
         ``M_ii`` a thousandth of the smallest mass, as in the reference: both stay positive
         definite there, and its eigenvalue lies far above the low spectrum.
     """
+    if isinstance(verts, Tensor) and verts.ndim != 2:
+        raise ValueError(
+            f"robust_laplacian takes verts of shape (V, m), got {tuple(verts.shape)}: the flips "
+            "of each mesh of a batch differ (call it per mesh, or use robust_triangulation)"
+        )
     tri = robust_triangulation(verts, faces, mollify_factor)
     w, mass, mesh = operators_of(tri)
     values = mesh.pattern.laplacian_values(w)[0]
