@@ -9,7 +9,7 @@ import meshio
 import numpy as np
 import pytest
 import torch
-from conftest import DATA
+from conftest import DATA, kuhn_mesh
 
 from torchcotan.io import load_mesh, read_mesh, sample_mesh_path, save_mesh
 
@@ -199,3 +199,16 @@ def test_save_errors(tmp_path: Path) -> None:
         save_mesh(tmp_path / "a.vtu", torch.zeros(5, 4), torch.tensor([[0, 1, 2, 3, 4]]))
     with pytest.raises(ValueError, match=r"verts must be \(V, m\)"):
         save_mesh(tmp_path / "a.vtu", verts[0], faces)
+
+
+def test_save_mesh_refuses_what_a_format_cannot_hold(tmp_path: Path) -> None:
+    verts, tets = kuhn_mesh(3, 2)
+    for suffix in (".off", ".ply", ".stl", ".obj"):  # these wrote the points and no cells
+        with pytest.raises(ValueError, match=rf"\{suffix} files hold triangles, got tetra"):
+            save_mesh(tmp_path / f"t{suffix}", verts, tets)
+    with pytest.raises(ValueError, match="cannot write"):  # was meshio's ReadError
+        save_mesh(tmp_path / "t.glb", verts, tets)
+    save_mesh(tmp_path / "t.msh", verts, tets)  # Gmsh's format, not ANSYS Fluent's
+    assert (tmp_path / "t.msh").read_bytes().startswith(b"$MeshFormat")
+    v2, t2 = load_mesh(tmp_path / "t.msh")
+    assert torch.equal(t2, tets) and torch.allclose(v2, verts)

@@ -494,6 +494,9 @@ def _need_h5py(doing: str) -> None:
         raise ValueError(f"{doing} .xdmf needs the h5py package: pip install h5py") from None
 
 
+_TRIANGLE_ONLY = {".off", ".stl", ".ply", ".obj"}  # surface formats: no lines or tets
+
+
 def save_mesh(
     path: str | os.PathLike[str],
     verts: Tensor,
@@ -510,8 +513,10 @@ def save_mesh(
         fields: ``{name: (V,) or (V, C) array}``.
 
     Raises:
-        ValueError: a simplex dimension the formats have no cell type for, fields of the wrong
-            length, or fields for a format that cannot hold them.
+        ValueError: a simplex dimension the formats have no cell type for (or lines and
+            tetrahedra for the triangle formats .off, .ply, .stl, .obj), fields of the wrong
+            length, fields for a format that cannot hold them, a suffix meshio cannot write.
+            ``.msh`` is written in Gmsh's format.
     """
     import meshio
 
@@ -541,13 +546,20 @@ def save_mesh(
             f"{p.suffix or 'this'} files cannot hold per-vertex fields; use one of "
             f"{sorted(_FIELD_SUFFIXES)}"
         )
+    suffix = p.suffix.lower()
+    if suffix in _TRIANGLE_ONLY and n != 2:
+        raise ValueError(
+            f"{suffix} files hold triangles, got {_SIMPLEX_CELLS[n]} cells: write them to one of "
+            ".vtu, .vtk, .msh or .mesh"
+        )
     if v.shape[1] < 3 and p.suffix.lower() in {".ply", ".obj", ".off", ".stl"}:
         v = np.concatenate([v, np.zeros((v.shape[0], 3 - v.shape[1]))], axis=1)
     index_type = np.int32 if p.suffix.lower() == ".ply" else np.int64  # PLY has no int64
     mesh = meshio.Mesh(v, [(_SIMPLEX_CELLS[n], s.astype(index_type))], point_data=point_data)
     if p.suffix.lower() == ".xdmf":
         _need_h5py("writing")
-    try:
-        meshio.write(p, mesh)
-    except (meshio.WriteError, KeyError, ValueError) as err:
+    try:  # .msh: Gmsh's format (meshio would pick ANSYS Fluent's for the suffix)
+        meshio.write(p, mesh, file_format="gmsh" if suffix == ".msh" else None)
+    except (meshio.WriteError, meshio.ReadError, KeyError, ValueError) as err:
+        # ReadError: meshio's name for a suffix it has no writer for
         raise ValueError(f"cannot write {str(p)!r}: {err}") from err
