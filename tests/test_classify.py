@@ -490,3 +490,14 @@ def test_extrinsic_features_of_full_dimensional_meshes_are_depths(n: int) -> Non
     depth = torch.cdist(verts, verts[on_boundary]).min(1).values
     torch.testing.assert_close(features[:, 1], (depth + h).log())
     assert bool((features[on_boundary, 1] == features[on_boundary, 1][0]).all())
+
+
+def test_a_labels_file_that_is_not_utf8_is_named(tmp_path: Path) -> None:
+    bad = tmp_path / "labels.csv"
+    bad.write_bytes(b"file,category\n\xff\xfe.off,cat\n")
+    with pytest.raises(ValueError, match=r"labels file .*labels.csv' is not UTF-8 text"):
+        read_labels(tmp_path, bad)
+    bom = tmp_path / "bom.csv"  # a byte order mark (spreadsheet exports) is not a column name
+    bom.write_bytes("\ufefffile,category\na.off,cat\n".encode())
+    (tmp_path / "a.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    assert [e.category for e in read_labels(tmp_path, bom)] == ["cat"]

@@ -365,3 +365,13 @@ def test_gltf_scene_nodes_are_placed_by_their_transforms(tmp_path: Path) -> None
     verts, faces = load_mesh(path)
     assert verts.shape == (16, 3) and faces.shape == (24, 3)
     assert sorted({round(float(x), 6) for x in verts[:, 0]}) == [-10.5, -9.5, 9.5, 10.5]
+
+
+def test_load_mesh_dtype_is_checked_and_overflow_is_refused(tmp_path: Path) -> None:
+    path = tmp_path / "huge.obj"
+    path.write_text("v 0 0 0\nv 1e39 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert load_mesh(path)[0].dtype == torch.float64
+    with pytest.raises(ValueError, match=r"beyond the range of torch\.float32"):
+        load_mesh(path, dtype=torch.float32)  # was inf
+    with pytest.raises(TypeError, match="dtype must be a floating torch dtype"):
+        load_mesh(path, dtype=torch.int64)

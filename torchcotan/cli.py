@@ -87,7 +87,9 @@ def _info(path: str | None) -> int:
         f"total volume    {r.total_volume:.6g}   (smallest simplex {r.min_volume:.3g})",
         f"degenerate      {r.degenerate} simplices (zero weight and mass)",
     ]
-    if r.n >= 2:
+    if r.n >= 2 and r.degenerate == r.num_simplices:
+        lines.append(f"{angle:<15} none: every simplex is degenerate")
+    elif r.n >= 2:
         lines.append(
             f"{angle:<15} min {r.min_dihedral:.2f} deg, max {r.max_dihedral:.2f} deg; "
             f"{r.slivers} simplices below {SLIVER_DEGREES:g} deg"

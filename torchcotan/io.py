@@ -126,6 +126,8 @@ def read_mesh(path: str | os.PathLike[str], dtype: torch.dtype = torch.float64) 
 
 def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
     """``read_mesh`` for ``read_mesh`` and ``load_mesh``: warnings point at their caller."""
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"dtype must be a floating torch dtype (float32, float64), got {dtype!r}")
     if not p.is_file():
         raise FileNotFoundError(f"mesh file not found: {str(p)!r}")
     suffix = p.suffix.lower()
@@ -152,8 +154,14 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
         )
     V, S = verts.shape[0], simplices.shape[0]
     duplicate_simplices = S - np.unique(np.sort(simplices, axis=1), axis=0).shape[0]
+    positions = torch.from_numpy(verts).to(dtype)
+    if not bool(torch.isfinite(positions).all()):
+        raise ValueError(
+            f"{str(p)!r} holds coordinates beyond the range of {dtype} (largest "
+            f"{float(np.abs(verts).max()):.3g}): read it as torch.float64"
+        )
     out = MeshFile(
-        torch.from_numpy(verts).to(dtype),
+        positions,
         torch.from_numpy(np.ascontiguousarray(simplices)),
         found.cells,
         found.used,

@@ -57,7 +57,8 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
 
     With ``P_ab = grad(lambda_a) . grad(lambda_b)`` (barycentric gradients), the interior
     dihedral angle at the face opposite vertices a and b is ``arccos(-P_ab / sqrt(P_aa P_bb))``.
-    Degenerate simplices give NaN.
+    Degenerate simplices give angles of no meaning (those of the Gram matrix's pseudo-inverse);
+    ``mesh_report`` leaves them out.
     """
     n = simplices.shape[1] - 1
     if n < 2:

@@ -56,7 +56,10 @@ def read_labels(
         raise FileNotFoundError(
             f"labels file not found: {str(path)!r} (expected a CSV with columns {file_column!r} and {category_column!r})"
         )
-    entries = _read_rows(path, file_column, category_column)
+    try:
+        entries = _read_rows(path, file_column, category_column)
+    except UnicodeDecodeError as err:
+        raise ValueError(f"labels file {str(path)!r} is not UTF-8 text ({err})") from None
     if categories is not None:
         present = {e.category for e in entries}
         unknown = sorted(set(categories) - present)
@@ -86,7 +89,7 @@ def read_labels(
 
 def _read_rows(path: Path, file_column: str, category_column: str) -> list[Entry]:
     """The rows of the CSV, checked: both columns present, no empty or repeated row."""
-    with open(path, newline="") as fh:
+    with open(path, newline="", encoding="utf-8-sig") as fh:
         reader = csv.DictReader(fh)
         columns = list(reader.fieldnames or [])
         missing = [c for c in (file_column, category_column) if c not in columns]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 
 import torch
@@ -22,19 +23,22 @@ def read_parts(seg_dir: str | Path, parts: str | Path = "parts.csv") -> dict[str
             f"parts file not found: {str(path)!r} (expected a CSV with columns category,part,name)"
         )
     names: dict[str, dict[int, str]] = {}
-    with open(path, newline="") as fh:
-        reader = csv.DictReader(fh)
-        missing = {"category", "part", "name"} - set(reader.fieldnames or [])
-        if missing:
-            raise ValueError(f"{str(path)!r} lacks the columns {sorted(missing)}")
-        for line, row in enumerate(reader, start=2):
-            try:
-                part = int(row["part"])
-            except ValueError:
-                raise ValueError(
-                    f"{str(path)!r} line {line}: part must be an integer, got {row['part']!r}"
-                ) from None
-            names.setdefault(row["category"].strip(), {})[part] = row["name"].strip()
+    try:
+        text = path.read_bytes().decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        raise ValueError(f"parts file {str(path)!r} is not UTF-8 text ({err})") from None
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    missing = {"category", "part", "name"} - set(reader.fieldnames or [])
+    if missing:
+        raise ValueError(f"{str(path)!r} lacks the columns {sorted(missing)}")
+    for line, row in enumerate(reader, start=2):
+        try:
+            part = int(row["part"])
+        except ValueError:
+            raise ValueError(
+                f"{str(path)!r} line {line}: part must be an integer, got {row['part']!r}"
+            ) from None
+        names.setdefault(row["category"].strip(), {})[part] = row["name"].strip()
     out = {}
     for category, table in names.items():
         if sorted(table) != list(range(len(table))):
