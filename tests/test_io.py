@@ -212,3 +212,14 @@ def test_save_mesh_refuses_what_a_format_cannot_hold(tmp_path: Path) -> None:
     assert (tmp_path / "t.msh").read_bytes().startswith(b"$MeshFormat")
     v2, t2 = load_mesh(tmp_path / "t.msh")
     assert torch.equal(t2, tets) and torch.allclose(v2, verts)
+
+
+def test_obj_polylines_are_curves_and_are_ignored_beside_faces(tmp_path: Path) -> None:
+    curve = tmp_path / "square.obj"
+    curve.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nl 1 2 3 4 1\n")
+    verts, segments = load_mesh(curve)  # "holds an empty mesh" before
+    assert segments.tolist() == [[0, 1], [1, 2], [2, 3], [3, 0]] and verts.shape == (4, 3)
+    both = tmp_path / "both.obj"
+    both.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nl 1 4\n")
+    loaded = read_mesh(both)
+    assert loaded.simplices.tolist() == [[0, 1, 2]] and "ignored 1 line" in loaded.report

@@ -9,6 +9,7 @@ byte in a comment; both are kept for what they do well (STL, glTF, volume format
 
 from __future__ import annotations
 
+import itertools
 import logging
 import os
 import re
@@ -242,10 +243,12 @@ def _text(p: Path) -> str:
 
 def _read_obj(p: Path) -> _Read:
     """OBJ: ``v`` lines in order (x y z; w or colours ignored), ``f`` lines' vertex indices
-    (1-based, or negative: relative to the vertices read so far; ``/vt/vn`` parts ignored)."""
+    (1-based, or negative: relative to the vertices read so far; ``/vt/vn`` parts ignored);
+    without faces, ``l`` polylines as segments (a curve), else lines are ignored."""
     text = re.sub(r"\\\r?\n", " ", _text(p))  # a trailing backslash continues the line
     verts: list[list[str]] = []
     faces: list[list[int]] = []
+    segments: list[list[int]] = []
     polygons = 0
     for number, line in enumerate(text.splitlines(), 1):
         tokens = line.split("#", 1)[0].split()
@@ -268,6 +271,15 @@ def _read_obj(p: Path) -> _Read:
             if 0 in corners:
                 raise _cannot_parse(p, f"line {number}: vertex index 0 (OBJ counts from 1)")
             faces.append([c - 1 if c > 0 else len(verts) + c for c in corners])
+        elif tokens[0] == "l":  # a polyline: its consecutive vertices make segments
+            try:
+                points = [int(t.split("/", 1)[0]) for t in tokens[1:]]
+            except ValueError:
+                raise _cannot_parse(p, f"line {number}: line vertices must be integers") from None
+            if len(points) < 2 or 0 in points:
+                raise _cannot_parse(p, f"line {number}: a line needs two vertices (from 1)")
+            points = [c - 1 if c > 0 else len(verts) + c for c in points]
+            segments.extend([a, b] for a, b in itertools.pairwise(points))
     if not verts:
         raise _cannot_parse(p, "it holds no vertex ('v') lines")
     if polygons:
@@ -276,11 +288,13 @@ def _read_obj(p: Path) -> _Read:
         positions = np.array(verts, dtype=np.float64)
     except ValueError:
         raise _cannot_parse(p, "vertex coordinates must be numbers") from None
+    cells = {name: len(c) for name, c in (("triangle", faces), ("line", segments)) if c}
+    used, rows, width = ("line", segments, 2) if segments and not faces else ("triangle", faces, 3)
     try:
-        simplices = np.array(faces, dtype=np.int64).reshape(-1, 3)
+        simplices = np.array(rows, dtype=np.int64).reshape(-1, width)
     except OverflowError:
         raise _cannot_parse(p, "a face index does not fit in 64 bits") from None
-    return _Read(positions, simplices, {"triangle": len(faces)}, "triangle")
+    return _Read(positions, simplices, cells or {"triangle": 0}, used)
 
 
 _OFF_KEYWORD = re.compile(r"(ST)?C?N?OFF")
