@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import pickle
 from pathlib import Path
 
@@ -223,7 +224,7 @@ def test_kept_factorisations_are_bounded_and_reused(monkeypatch: pytest.MonkeyPa
     original = diffusion_module.CholeskyFactor.on_pattern
 
     def counting(pattern, values):  # type: ignore[no-untyped-def]
-        made.append(pattern)
+        made.append(id(pattern))  # not the pattern: it must be free to die
         return original(pattern, values)
 
     monkeypatch.setattr(diffusion_module.CholeskyFactor, "on_pattern", staticmethod(counting))
@@ -242,6 +243,12 @@ def test_kept_factorisations_are_bounded_and_reused(monkeypatch: pytest.MonkeyPa
     # another time is another factorisation; a dropped mesh's entries never alias a new one
     implicit_diffusion(torch.ones(meshes[3].num_verts, 3, dtype=torch.float64), 3 * t, meshes[3])
     assert len(made) == 15
+    # a dropped mesh's (or packed batch's) entries go at the next call: none stay pinned
+    del meshes, ops
+    gc.collect()
+    other = tc.compute_operators(*kuhn_mesh(2, k=3, jitter=0.1), k=6)
+    implicit_diffusion(torch.ones(other.num_verts, 3, dtype=torch.float64), t, other)
+    assert len(diffusion_module._FACTORS.entries) == 3
     diffusion_module._FACTORS.clear()
 
 

@@ -198,7 +198,7 @@ def test_counts_take_numpy_and_tensor_integers_and_reject_others(tmp_path) -> No
     for k in (np.int64(5), torch.tensor(5), 5):
         assert tc.compute_operators(verts, tris, k=k).k == 5
         assert tc.laplacian_eigs(verts, tris, k).evals.shape == (5,)
-    for bad in (5.0, True, "5", torch.tensor(5.0)):
+    for bad in (5.0, True, "5", torch.tensor(5.0), torch.tensor([5])):
         with pytest.raises(TypeError, match="k must be an int"):
             tc.compute_operators(verts, tris, k=bad)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"verts must have shape \(V, m\) \(one mesh\)"):

@@ -201,6 +201,13 @@ def test_frames_of_a_moebius_strip_are_normal_to_its_faces() -> None:
     n = n / n.norm(dim=1, keepdim=True)
     agreement = (N[faces] * n[:, None, :]).sum(-1).abs()  # |N_v . n_f| for v in f
     assert float(agreement.min()) > 0.95
+    # at the seam the principal axis is turned to the side of the summed normals
+    area2 = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    summed = torch.zeros_like(verts).index_add(0, faces.reshape(-1), area2.repeat_interleave(3, 0))
+    assert float((N * summed).sum(1).min()) >= 0
+    # a face that repeats a vertex changes nothing
+    extra = torch.cat([faces, faces[:1, [0, 0, 1]]])
+    torch.testing.assert_close(vertex_frames(verts, extra), F)
     # and the vertex gradient of a linear field is the mean face gradient's (tangential) value
     ops = tc.compute_operators(verts, faces, k=6)
     X = verts @ torch.tensor([[0.3], [-1.0], [0.5]], dtype=torch.float64)

@@ -365,6 +365,19 @@ def test_gltf_scene_nodes_are_placed_by_their_transforms(tmp_path: Path) -> None
     verts, faces = load_mesh(path)
     assert verts.shape == (16, 3) and faces.shape == (24, 3)
     assert sorted({round(float(x), 6) for x in verts[:, 0]}) == [-10.5, -9.5, 9.5, 10.5]
+    # a mirroring node reverses the winding (glTF): both copies keep outward normals
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    mirrored = trimesh.Scene()
+    mirror = np.diag([-1.0, 1, 1, 1])
+    mirror[0, 3] = -3.0
+    for name, tf in (("a", trimesh.transformations.translation_matrix([3.0, 0, 0])), ("b", mirror)):
+        mirrored.add_geometry(sphere, node_name=name, geom_name="s", transform=tf)
+    mirrored.export(tmp_path / "mirrored.glb")
+    verts, faces = load_mesh(tmp_path / "mirrored.glb")
+    p = verts[faces]
+    normal = torch.linalg.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    centre = torch.tensor([3.0, 0, 0], dtype=verts.dtype) * torch.sign(p.mean(1)[:, :1])
+    assert bool(((p.mean(1) - centre) * normal).sum(1).gt(0).all())
 
 
 def test_load_mesh_dtype_is_checked_and_overflow_is_refused(tmp_path: Path) -> None:

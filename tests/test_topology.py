@@ -102,3 +102,34 @@ def test_orient_finds_the_seam_of_a_moebius_strip_and_non_manifold_edges() -> No
     o = orient(fin)
     edge = (o.facets.faces == torch.tensor([0, 1])).all(1)
     assert bool(o.conflicts[edge].all()) and int(o.conflicts.sum()) == 1
+
+
+def test_facets_and_orient_take_int32_and_skip_simplices_that_repeat_a_vertex() -> None:
+    faces = torch.from_numpy(trimesh.creation.icosphere(subdivisions=1).faces.astype(np.int64))
+    f64, f32 = simplex_facets(faces), simplex_facets(faces.to(torch.int32))
+    assert torch.equal(f64.faces, f32.faces) and torch.equal(f64.of_simplex, f32.of_simplex)
+    flipped = faces.clone()
+    flipped[:3] = flipped[:3, [0, 2, 1]]
+    # a face that repeats a vertex lists its own edge twice: it must not cut the components
+    degenerate = torch.tensor([[faces[0, 0], faces[0, 0], faces[0, 1]]])
+    o = orient(torch.cat([flipped, degenerate]).to(torch.int32))
+    assert o.flips[:3].all() and not o.flips[3:].any()
+    assert not bool(o.orientable[-1]) and not bool(o.conflicts.any())
+
+
+def test_orient_keeps_the_orientation_of_the_larger_area() -> None:
+    # a strip of 5 triangles: the two large ones disagree with the three small ones
+    verts = torch.tensor(
+        [[0, 0], [10, 0], [0, 10], [10, 10], [10.1, 10], [10.1, 10.1], [10.2, 10.1]],
+        dtype=torch.float64,
+    )
+    faces = torch.tensor([[0, 1, 2], [1, 3, 2], [3, 1, 4], [4, 5, 3], [5, 4, 6]])
+    p = verts[faces]
+    e1, e2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    signed = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    messy = torch.where((torch.arange(5) < 2)[:, None], faces[:, [0, 2, 1]], faces)
+    area = signed.abs() / 2
+    by_area = orient(messy, weights=area)
+    by_count = orient(messy)
+    assert by_area.flips.tolist() == [False, False, True, True, True]
+    assert by_count.flips.tolist() == [True, True, False, False, False]

@@ -52,8 +52,10 @@ def check_num_verts(num_verts: Any) -> int:
 
 def check_int(value: Any, name: str) -> int:
     """An integer argument as a Python int: ints, numpy integers and integer 0-d tensors (anything
-    with ``__index__``) are taken; bools and other types raise a TypeError."""
-    if isinstance(value, bool) or (isinstance(value, Tensor) and value.is_floating_point()):
+    with ``__index__``) are taken; bools, other tensors and other types raise a TypeError."""
+    if isinstance(value, bool) or (
+        isinstance(value, Tensor) and (value.is_floating_point() or value.ndim != 0)
+    ):
         raise TypeError(f"{name} must be an int, got {value!r}")
     try:
         return operator.index(value)

@@ -432,11 +432,13 @@ def _read_trimesh(p: Path) -> _Read:
             for part, tf in parts
         ]
     )
+
+    def winding(part: Any, tf: Any) -> np.ndarray:  # a mirroring node reverses the winding
+        f = np.asarray(part.faces, dtype=np.int64).reshape(-1, 3)
+        return f[:, [0, 2, 1]] if tf is not None and np.linalg.det(tf[:3, :3]) < 0 else f
+
     faces = np.concatenate(
-        [
-            np.asarray(part.faces, dtype=np.int64).reshape(-1, 3) + off
-            for (part, _), off in zip(parts, offsets, strict=False)
-        ]
+        [winding(part, tf) + off for (part, tf), off in zip(parts, offsets, strict=False)]
     )
     return _Read(
         verts.reshape(-1, 3), faces, {"triangle": len(faces)}, "triangle", corners if stl else 0
@@ -538,7 +540,8 @@ def save_mesh(
         ValueError: a simplex dimension the formats have no cell type for (or lines and
             tetrahedra for the triangle formats .off, .ply, .stl, .obj), fields of the wrong
             length, fields for a format that cannot hold them, a suffix meshio cannot write.
-            ``.msh`` is written in Gmsh's format.
+            ``.msh`` is written in Gmsh's format. (An OBJ's polylines are read, not written:
+            meshio's OBJ writer takes faces only.)
     """
     import meshio
 

@@ -36,7 +36,7 @@ def simplex_facets(simplices: Tensor) -> Facets:
     local = torch.cat(
         [simplices[:, [j for j in range(k) if j != a]] for a in range(k)], dim=0
     )  # (k S, n): facet opposite a for every simplex, a-major
-    rows = local.sort(dim=1).values
+    rows = local.sort(dim=1).values.to(torch.int64)
     base = int(simplices.max()) + 1 if S else 1
     if (k - 1) * math.log2(max(base, 2)) < 62:
         # one int64 key per row, in the rows' lexicographic order: a 1-D unique (a sort) is
@@ -49,7 +49,7 @@ def simplex_facets(simplices: Tensor) -> Facets:
             0, inverse, torch.arange(inverse.numel(), device=key.device)
         )
         faces = rows[first]
-    else:  # pragma: no cover - keys would overflow (astronomical vertex counts)
+    else:  # keys would overflow int64 (tets above ~1.6M vertices, 4-simplices above ~46k)
         faces, inverse, counts = torch.unique(rows, dim=0, return_inverse=True, return_counts=True)
     return Facets(faces, counts, inverse.reshape(k, S).T.contiguous())
 
@@ -164,7 +164,9 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
     """Orient every orientable component consistently, keeping the orientation that most of it
     already has.
 
-    Components are those of ``simplex_components`` (across manifold facets). Each orientable
+    Simplices that repeat a vertex have no orientation: they are left as given (not flipped,
+    ``orientable`` False, a component of their own each) and the others are oriented without
+    them. Components are those of ``simplex_components`` (across manifold facets). Each orientable
     component has two consistent orientations; the one whose simplices kept as given weigh more
     is chosen (``weights`` (S,), e.g. areas; default 1 each; a tie goes to the orientation of
     the component's first simplex in the double cover's labelling, deterministic), so a
@@ -173,6 +175,14 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
     facet to the neighbour's node that agrees), one sparse graph search.
     """
     S = simplices.shape[0]
+    s_sorted = simplices.sort(dim=1).values
+    repeated = (s_sorted[:, 1:] == s_sorted[:, :-1]).any(dim=1).cpu()
+    if bool(repeated.any()):  # such a simplex lists its own facets twice: leave it out
+        keep = (~repeated).nonzero()[:, 0]
+        sub = orient(
+            simplices[keep.to(simplices.device)], None if weights is None else weights[keep]
+        )
+        return _with_repeated(sub, keep, S, simplices.device)
     f = simplex_facets(simplices)
     pairs, opposite, facet = _manifold_pairs(f, S)
     signs = induced_signs(simplices)
@@ -209,4 +219,20 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
         component.to(dev),
         conflicts.to(dev),
         f,
+    )
+
+
+def _with_repeated(sub: Orientation, keep: Tensor, S: int, device: torch.device) -> Orientation:
+    """``orient``'s result for all S simplices from the one of the simplices ``keep`` (those
+    without a repeated vertex); the facets are those of the kept simplices."""
+    flips = torch.zeros(S, dtype=torch.bool)
+    orientable = torch.zeros(S, dtype=torch.bool)
+    count = int(sub.component.max()) + 1 if sub.component.numel() else 0
+    component = torch.arange(count, count + S, dtype=torch.int64)
+    flips[keep] = sub.flips.cpu()
+    orientable[keep] = sub.orientable.cpu()
+    component[keep] = sub.component.cpu()
+    _, component = torch.unique(component, return_inverse=True)
+    return Orientation(
+        flips.to(device), orientable.to(device), component.to(device), sub.conflicts, sub.facets
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import atexit
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -79,12 +80,14 @@ together, least recently used dropped first)."""
 
 class _FactorCache:
     """The most recently used factorisations, keyed by (pattern, time, dtype, device); a pattern
-    is held weakly (a dropped mesh frees its entries' use, and its id cannot alias another's)."""
+    is held weakly, and its entries go when it dies (so its id cannot alias another's)."""
 
     def __init__(self) -> None:
         self.entries: OrderedDict[tuple[int, float, torch.dtype, torch.device], Any] = OrderedDict()
+        self.dead: list[tuple[int, Any]] = []  # (id, weakref) of patterns that died
 
     def get(self, pattern: SparsityPattern, values: Tensor, time: float) -> CholeskyFactor:
+        self._purge()
         key = (id(pattern), time, values.dtype, values.device)
         hit = self.entries.get(key)
         if hit is not None and hit[0]() is pattern and hit[1].matches(values):
@@ -92,14 +95,32 @@ class _FactorCache:
             factor: CholeskyFactor = hit[1]
             return factor
         factor = CholeskyFactor.on_pattern(pattern, values)
-        self.entries[key] = (weakref.ref(pattern), factor)
+        self.entries[key] = (weakref.ref(pattern, self._forget(id(pattern))), factor)
         self.entries.move_to_end(key)
         while len(self.entries) > max(FACTOR_CACHE_SIZE, 0):
             self.entries.popitem(last=False)
         return factor
 
+    def _forget(self, pid: int) -> Callable[[Any], None]:
+        """The weakref callback of a pattern: it only notes the death (a callback can run
+        inside any allocation, even one of ``entries``); the next ``get`` drops the entries,
+        so a packed batch's factorisations, whose pattern dies after its step, are not
+        pinned."""
+
+        def note(ref: Any) -> None:
+            self.dead.append((pid, ref))
+
+        return note
+
+    def _purge(self) -> None:
+        while self.dead:
+            pid, ref = self.dead.pop()
+            for key in [k for k, v in self.entries.items() if k[0] == pid and v[0] is ref]:
+                del self.entries[key]
+
     def clear(self) -> None:
         self.entries.clear()
+        self.dead.clear()
 
 
 _FACTORS = _FactorCache()

@@ -121,9 +121,11 @@ def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
       winding sets its side). Faces whose winding disagrees with their neighbours' are first
       reversed (``topology.orient``: every orientable component, across manifold edges, gets
       the consistent orientation that most of its area already has), so a few flipped faces
-      change nothing. Where the sum still cancels (below 1e-3 of the total: a cone-like
-      vertex) and at the seam of a non-orientable component (a Moebius strip), N is the
-      principal axis of the face normals instead, turned to the side of the sum. A mesh given
+      change nothing (faces that repeat a vertex take no part). Where the sum still cancels
+      (below 1e-3 of the total: a cone-like vertex) and at the edges where a non-orientable
+      component's faces disagree (it is left as given: a Moebius strip's seam, more where its
+      winding is scrambled), N is the principal axis of the face normals instead, turned to
+      the side of the sum. A mesh given
       with every face reversed gets N reversed (its frames are mirrored: the complex gradient
       features see a reflection). e_1 is the x axis projected onto the tangent plane (the y
       axis when N is within 25 degrees of x), as in DiffusionNet.
@@ -221,8 +223,9 @@ def _principal_where(
 def _consistent_curve(segments: Tensor, V: int) -> bool:
     """Whether every vertex of the curve has at most two segments, one in and one out where it
     has two."""
-    out = torch.bincount(segments[:, 0], minlength=V)
-    into = torch.bincount(segments[:, 1], minlength=V)
+    proper = segments[segments[:, 0] != segments[:, 1]]  # a segment a -> a has no direction
+    out = torch.bincount(proper[:, 0], minlength=V)
+    into = torch.bincount(proper[:, 1], minlength=V)
     both = out + into
     return not bool(((both > 2) | ((both == 2) & (out != 1))).any())
 
@@ -230,13 +233,16 @@ def _consistent_curve(segments: Tensor, V: int) -> bool:
 def _consistently_oriented(mesh: SimplexMesh) -> bool:
     """Whether every edge of the triangle mesh has at most two faces and two faces that share
     one traverse it in opposite directions (one pass over the mesh's face-edge table, no
-    sort)."""
+    sort); faces that repeat a vertex do not count."""
     s, E = mesh.simplices, mesh.num_edges
     table = pair_index_table(2)
     uses = torch.zeros(E + 1, dtype=torch.int64, device=s.device)
     x_sum = uses.clone()
+    repeated = (s[:, 0] == s[:, 1]) | (s[:, 1] == s[:, 2]) | (s[:, 2] == s[:, 0])
     for a, b in ((0, 1), (1, 2), (2, 0)):
-        edge = mesh.pair_edges[:, table[a][b]]  # E where the pair is a repeated vertex
+        # E where the pair is a repeated vertex, and for every pair of a face that repeats one
+        # (it has no orientation; orient leaves it out too)
+        edge = torch.where(repeated, E, mesh.pair_edges[:, table[a][b]])
         uses = uses.index_add(0, edge, torch.ones_like(edge))
         x_sum = x_sum.index_add(0, edge, torch.where(s[:, a] < s[:, b], 1, -1))
     uses, x_sum = uses[:E], x_sum[:E]
