@@ -127,8 +127,8 @@ class PackedOperators:
     Per-vertex data of all meshes are concatenated, mesh after mesh ((sum V_i, ...) tensors); L
     and the gradient operator live on one block-diagonal ``pattern``, so every sparse product
     and solve is one call for the whole batch. The eigenbases are padded to (B, V_max, k_max)
-    (zeros beyond each mesh's V_i and k_i), which makes spectral diffusion two batched matrix
-    products.
+    (zeros beyond each mesh's V_i and k_i); spectral diffusion multiplies each mesh's rows by
+    the first V_i rows of its block (dense products per mesh, no copies).
 
     Attributes:
         mass: (sum V_i,). L_values: (sum nnz_i,). pattern: block diagonal.

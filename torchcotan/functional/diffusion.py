@@ -45,17 +45,22 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     eigenproblem's (``ops.mass_values`` where it is full, else ``diag(ops.mass)``).
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
-    ``PackedOperators`` (two batched products over the padded eigenbases); t (C,) -> like x.
+    ``PackedOperators``; t (C,) -> like x.
+
+    A packed batch takes two products per mesh on its rows of x and the first V_i rows of its
+    padded eigenbasis (contiguous views): no padding of x, none of the padded rows' flops. (One
+    batched product over the padded (B, V_max, k) layout, with the copies into and out of it,
+    cost about 10% more per mesh than the meshes one at a time, at SHREC07 sizes.)
     """
     _check(x, t, ops)
     if isinstance(ops, PackedOperators):
-        B, Vmax, _ = ops.evecs.shape
         evecs = ops.evecs.to(x.dtype)
-        xm = _mass_times(x, ops)
-        padded = xm.new_zeros((B * Vmax, x.shape[1])).index_copy(0, ops.pad_index, xm)
-        coefs = evecs.transpose(1, 2) @ padded.view(B, Vmax, -1)  # (B, k, C)
-        out = evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)  # (B, Vmax, C)
-        return out.reshape(B * Vmax, -1).index_select(0, ops.pad_index)
+        decay = heat_decay(ops.evals.to(x.dtype), t)  # (B, k_max, C); 1 at padded k: phi is 0
+        parts = []
+        for i, rows in enumerate(_mass_times(x, ops).split(list(ops.sizes))):
+            phi = evecs[i, : rows.shape[0]]  # (V_i, k_max), a contiguous view
+            parts.append(phi @ (decay[i] * (phi.T @ rows)))
+        return torch.cat(parts)
     evecs = ops.evecs.to(x.dtype)
     coefs = evecs.T @ _mass_times(x, ops)  # (..., k, C)
     return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
