@@ -10,6 +10,7 @@ from conftest import load
 
 from torchcotan.meshes import kuhn_grid
 from torchcotan.quality import dihedral_angles, mesh_report
+from torchcotan.simplex_mesh import SimplexMesh
 
 
 def _naive_tet_dihedrals(p: np.ndarray) -> list[float]:
@@ -76,3 +77,11 @@ def test_mesh_report_spot_matches_libigl_angles() -> None:
     assert math.isclose(r.min_dihedral, math.degrees(corner.min()), rel_tol=1e-9)
     assert math.isclose(r.max_dihedral, math.degrees(corner.max()), rel_tol=1e-9)
     assert r.components == 1 and r.boundary_faces == 0 and r.nonmanifold_faces == 0
+
+
+def test_a_face_that_repeats_a_vertex_adds_no_boundary_or_non_manifold_edge() -> None:
+    verts = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=torch.float64)
+    square = torch.tensor([[0, 1, 2], [1, 3, 2]])
+    with_loop = torch.cat([square, torch.tensor([[0, 0, 1]])])  # its edge 0-1 twice, a loop 0-0
+    r = mesh_report(verts, with_loop, SimplexMesh(with_loop, 4))
+    assert (r.boundary_faces, r.nonmanifold_faces) == (4, 0)

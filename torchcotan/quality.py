@@ -10,7 +10,7 @@ from torch import Tensor
 
 from .functional.robust import robust_triangulation, unmargined_simplices
 from .simplex_mesh import SimplexMesh
-from .topology import simplex_facets, vertex_components
+from .topology import repeats_a_vertex, simplex_facets, vertex_components
 
 SLIVER_DEGREES = 5.0  # simplices whose smallest dihedral angle is below this count as slivers
 
@@ -88,7 +88,8 @@ def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = Non
     components, _ = vertex_components(mesh.simplices, V)
     referenced = torch.zeros(V, dtype=torch.bool)
     referenced[mesh.simplices.reshape(-1).cpu()] = True
-    shared = simplex_facets(mesh.simplices).counts
+    proper = mesh.simplices[~repeats_a_vertex(mesh.simplices)]  # a repeated vertex: no facets
+    shared = simplex_facets(proper).counts
     good = vol > 0
     lo = hi = math.nan
     slivers = 0

@@ -54,9 +54,16 @@ def simplex_facets(simplices: Tensor) -> Facets:
     return Facets(faces, counts, inverse.reshape(k, S).T.contiguous())
 
 
+def repeats_a_vertex(simplices: Tensor) -> Tensor:
+    """(S,) bool: the simplices that list a vertex twice (no orientation, no proper facets)."""
+    s = simplices.sort(dim=1).values
+    return (s[:, 1:] == s[:, :-1]).any(dim=1)
+
+
 def boundary_facets(simplices: Tensor) -> Tensor:
-    """(F, n) sorted vertex indices of the facets that belong to exactly one simplex."""
-    f = simplex_facets(simplices)
+    """(F, n) sorted vertex indices of the facets that belong to exactly one simplex; simplices
+    that repeat a vertex are left out (their facets are their own edges twice and a loop)."""
+    f = simplex_facets(simplices[~repeats_a_vertex(simplices)])
     return f.faces[f.counts == 1]
 
 
@@ -175,8 +182,7 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
     facet to the neighbour's node that agrees), one sparse graph search.
     """
     S = simplices.shape[0]
-    s_sorted = simplices.sort(dim=1).values
-    repeated = (s_sorted[:, 1:] == s_sorted[:, :-1]).any(dim=1).cpu()
+    repeated = repeats_a_vertex(simplices).cpu()
     if bool(repeated.any()):  # such a simplex lists its own facets twice: leave it out
         keep = (~repeated).nonzero()[:, 0]
         sub = orient(
