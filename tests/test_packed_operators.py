@@ -9,6 +9,7 @@ import torch
 from conftest import kuhn_mesh, load
 
 import torchcotan as tc
+from torchcotan.functional import diffusion as diffusion_module
 from torchcotan.functional.diffusion import implicit_diffusion, spectral_diffusion
 from torchcotan.functional.gradients import apply_vertex_gradient, vertex_gradient_values
 
@@ -46,7 +47,11 @@ def test_cache_keeps_the_gradient_operator(tmp_path) -> None:  # type: ignore[no
 
 
 @pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
-def test_packed_equals_meshes_one_by_one(dtype: torch.dtype) -> None:
+@pytest.mark.parametrize("per_mesh_from", [0, 10**9])  # spectral: per-mesh or batched products
+def test_packed_equals_meshes_one_by_one(
+    dtype: torch.dtype, per_mesh_from: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(diffusion_module, "PACKED_PER_MESH_VERTS", per_mesh_from)
     meshes = _surfaces()
     ops = [
         tc.compute_operators(v, f, k=k).to(dtype=dtype)

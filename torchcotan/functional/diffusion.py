@@ -39,6 +39,12 @@ def _check(x: Tensor, t: Tensor, ops: AnyOperators) -> None:
         )
 
 
+PACKED_PER_MESH_VERTS = 256
+"""Mean vertices per mesh from which spectral diffusion of a packed batch runs per-mesh products
+(measured, forward and backward of a batch, C = 64, one thread: 64 meshes of 42 vertices 7.5 ms
+per-mesh against 2.3 ms batched; 32 of 162 about equal; 8 of 2,562 13.5 against 17.6 ms)."""
+
+
 def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     """``Phi exp(-Lambda t_c) Phi^T M x_c`` per channel c: heat flow for time t_c, truncated to
     the k eigenpairs of ``ops`` (decays below eps^2 are dropped, see ``heat_decay``); M is the
@@ -47,20 +53,28 @@ def spectral_diffusion(x: Tensor, t: Tensor, ops: AnyOperators) -> Tensor:
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators``; t (C,) -> like x.
 
-    A packed batch takes two products per mesh on its rows of x and the first V_i rows of its
-    padded eigenbasis (contiguous views): no padding of x, none of the padded rows' flops. (One
-    batched product over the padded (B, V_max, k) layout, with the copies into and out of it,
-    cost about 10% more per mesh than the meshes one at a time, at SHREC07 sizes.)
+    A packed batch of meshes of ``PACKED_PER_MESH_VERTS`` vertices or more (on average) takes
+    two products per mesh on its rows of x and the first V_i rows of its padded eigenbasis
+    (contiguous views): no copies, none of the padded rows' flops; smaller meshes take two
+    batched products over the padded (B, V_max, k) layout, copied in and out (per-mesh calls
+    would cost more than the products).
     """
     _check(x, t, ops)
     if isinstance(ops, PackedOperators):
         evecs = ops.evecs.to(x.dtype)
         decay = heat_decay(ops.evals.to(x.dtype), t)  # (B, k_max, C); 1 at padded k: phi is 0
-        parts = []
-        for i, rows in enumerate(_mass_times(x, ops).split(list(ops.sizes))):
-            phi = evecs[i, : rows.shape[0]]  # (V_i, k_max), a contiguous view
-            parts.append(phi @ (decay[i] * (phi.T @ rows)))
-        return torch.cat(parts)
+        xm = _mass_times(x, ops)
+        if ops.num_verts >= PACKED_PER_MESH_VERTS * ops.num_meshes:
+            parts = []
+            for i, rows in enumerate(xm.split(list(ops.sizes))):
+                phi = evecs[i, : rows.shape[0]]  # (V_i, k_max), a contiguous view
+                parts.append(phi @ (decay[i] * (phi.T @ rows)))
+            return torch.cat(parts)
+        B, Vmax, _ = ops.evecs.shape
+        padded = xm.new_zeros((B * Vmax, x.shape[1])).index_copy(0, ops.pad_index, xm)
+        coefs = evecs.transpose(1, 2) @ padded.view(B, Vmax, -1)  # (B, k, C)
+        out = evecs @ (decay * coefs)  # (B, Vmax, C)
+        return out.reshape(B * Vmax, -1).index_select(0, ops.pad_index)
     evecs = ops.evecs.to(x.dtype)
     coefs = evecs.T @ _mass_times(x, ops)  # (..., k, C)
     return evecs @ (heat_decay(ops.evals.to(x.dtype), t) * coefs)
