@@ -128,7 +128,8 @@ class PackedOperators:
     and the gradient operator live on one block-diagonal ``pattern``, so every sparse product
     and solve is one call for the whole batch. The eigenbases are padded to (B, V_max, k_max)
     (zeros beyond each mesh's V_i and k_i); spectral diffusion multiplies each mesh's rows by
-    the first V_i rows of its block (dense products per mesh, no copies).
+    the first V_i rows of its block (products per mesh, no copies), or, for small meshes, runs
+    two batched products over the padded layout (``functional.diffusion.PACKED_PER_MESH_VERTS``).
 
     Attributes:
         mass: (sum V_i,). L_values: (sum nnz_i,). pattern: block diagonal.
