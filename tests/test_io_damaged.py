@@ -388,3 +388,13 @@ def test_load_mesh_dtype_is_checked_and_overflow_is_refused(tmp_path: Path) -> N
         load_mesh(path, dtype=torch.float32)  # was inf
     with pytest.raises(TypeError, match="dtype must be a floating torch dtype"):
         load_mesh(path, dtype=torch.int64)
+
+
+@pytest.mark.parametrize("encoding", ["utf-16", "utf-16-be"])
+def test_utf16_text_with_a_byte_order_mark_is_read(tmp_path: Path, encoding: str) -> None:
+    path = tmp_path / "wide.obj"
+    text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
+    data = text.encode(encoding)
+    path.write_bytes(data if encoding == "utf-16" else b"\xfe\xff" + data)
+    verts, faces = load_mesh(path)  # refused as binary before
+    assert verts.shape == (3, 3) and faces.tolist() == [[0, 1, 2]]

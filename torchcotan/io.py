@@ -231,8 +231,14 @@ def _polygons(p: Path, count: int) -> ValueError:
 
 
 def _text(p: Path) -> str:
-    """The file as text: UTF-8, else Latin-1 (every byte is a character; the numbers are ASCII)."""
+    """The file as text: UTF-16 after its byte order mark, UTF-8 (a byte order mark skipped), else
+    Latin-1 (every byte is a character; the numbers are ASCII)."""
     data = p.read_bytes()
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):  # UTF-16 with its byte order mark
+        try:
+            return data.decode("utf-16")
+        except UnicodeDecodeError:
+            raise _cannot_parse(p, "it starts like UTF-16 text but is not") from None
     if b"\x00" in data:
         raise _cannot_parse(p, "it holds binary data, not text")
     try:
