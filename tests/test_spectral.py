@@ -161,6 +161,39 @@ def test_wks_is_a_partition_of_unity_in_the_mass_inner_product() -> None:
         tc.wave_kernel_signature(evals, evecs, 10, sigma=0.0)
 
 
+def test_null_eigenvalues_are_exact_zeros_and_signatures_refuse_a_null_basis() -> None:
+    # two components: their eigenvalues were rounding noise of either sign (1e-14), and the
+    # heat kernel signature took them for tiny positive eigenvalues (times of 1e15)
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.2)
+    both_v = torch.cat([verts, verts + 5.0])
+    both_f = torch.cat([faces, faces + verts.shape[0]])
+    for k in (2, 4):
+        ops = tc.compute_operators(both_v, both_f, k=k)
+        assert ops.evals[:2].tolist() == [0.0, 0.0]
+    ops = tc.compute_operators(both_v, both_f, k=2)
+    with pytest.raises(ValueError, match="needs at least one non-zero eigenvalue"):
+        tc.heat_kernel_signature(ops.evals, ops.evecs, 3)
+    with pytest.raises(ValueError, match="needs at least one non-zero eigenvalue"):
+        tc.wave_kernel_signature(ops.evals, ops.evecs, 3)
+
+
+def test_wks_bands_far_from_every_eigenvalue_stay_finite() -> None:
+    # many narrow bands over few eigenvalues: every band's weights underflowed (0 / 0 = NaN)
+    verts, faces = load("spot.obj")
+    evals, evecs = tc.laplacian_eigs(verts, faces, k=4)
+    for dtype in (torch.float32, torch.float64):
+        wks = tc.wave_kernel_signature(evals.to(dtype), evecs.to(dtype), 300)
+        assert bool(torch.isfinite(wks).all())
+    narrow = tc.wave_kernel_signature(evals, evecs, torch.linspace(0, 4, 4), sigma=0.01)
+    assert bool(torch.isfinite(narrow).all())
+    # a band's weights are relative: the nearest eigenvalue's dominates a far band
+    logs = evals[1:].log()
+    far = tc.wave_kernel_signature(evals, evecs, (logs[-1] + 5.0).reshape(1), sigma=0.05)
+    torch.testing.assert_close(far[:, 0], evecs[:, -1] ** 2)
+    with pytest.raises(ValueError, match="from a single energy: give sigma"):
+        tc.wave_kernel_signature(evals, evecs, logs[:1])
+
+
 def test_spectral_features_module() -> None:
     verts, faces = load("spot.obj")
     evals, evecs = tc.laplacian_eigs(verts, faces, k=16)

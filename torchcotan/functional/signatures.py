@@ -126,7 +126,13 @@ def wave_kernel_signature(
         width = 7 * float(e.max() - e.min()) / e.numel()
     width = width if sigma is None else sigma
     if width <= 0:
-        raise ValueError(f"sigma must be positive, got {width}")
-    g = torch.exp(-((e[None, :] - log_ev[:, None]) ** 2) / (2 * width**2))  # (k, E)
+        raise ValueError(
+            f"sigma must be positive, got {width}"
+            + ("" if sigma is not None else " (from a single energy: give sigma)")
+        )
+    # the band's exponent less its largest value per energy: the ratio is unchanged, and a band
+    # far from every eigenvalue does not underflow to 0 / 0
+    z = -((e[None, :] - log_ev[:, None]) ** 2) / (2 * width**2)  # (k, E)
+    g = torch.exp(z - z.detach().max(0, keepdim=True).values)
     wks = (phi2 @ g) / g.sum(0, keepdim=True)
     return wks if mass is None else wks * _total_mass(mass, evecs)

@@ -124,6 +124,11 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
     """The k smallest eigenpairs of the scipy sparse pencil (L, M), ascending, and how they
     were found.
 
+    The eigenvalues of L's known null space (the indicator vectors of the connected components
+    of its graph, ``component_indicators``) are returned as exact zeros where the solver's are
+    rounding noise (below 1e-9 of the median ``L_ii / M_ii``): noise can have either sign, and
+    features such as the heat kernel signature must not take it for a tiny positive eigenvalue.
+
     The shift-invert solvers factor ``L - sigma M``; where that fails (numerically indefinite:
     needles make L's entries reach 1e14 and more beside masses of 1e-10, and a tiny shift is lost
     in rounding), sigma is escalated (``SHIFTS``); where every shift fails, a dense solve is the
@@ -139,6 +144,18 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
             large to solve densely; the message names the vertices with the largest
             ``L_ii / M_ii`` (the needles).
     """
+    evals, evecs, info = _generalized_eigsh(L, M, k)
+    c = component_indicators(L, k).shape[1]
+    if c and L.shape[0]:
+        ratio = L.diagonal() / np.maximum(M.diagonal(), np.finfo(float).tiny)
+        scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
+        noise = np.abs(evals[:c]) <= 1e-9 * scale
+        evals = evals.copy()
+        evals[:c][noise] = 0.0
+    return evals, evecs, info
+
+
+def _generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
     n = L.shape[0]
     notes: list[str] = []
     if choose_method(n, k) == "dense":
