@@ -128,6 +128,23 @@ def test_spectral_diffusion_projects_with_the_eigenproblems_mass(kind: str) -> N
     torch.testing.assert_close(spectral_diffusion(phi, t, again), expected)
 
 
+def test_implicit_diffusion_with_the_full_mass_is_its_backward_euler_step() -> None:
+    verts, tris = kuhn_mesh(2, k=4, jitter=0.2)
+    ops = tc.compute_operators(verts, tris, k=8, kind="full")
+    x = torch.randn(
+        verts.shape[0], 2, dtype=torch.float64, generator=torch.Generator().manual_seed(3)
+    )
+    t = torch.tensor([1e-2, 1e-1], dtype=torch.float64)
+    L, M = dense(ops.L), dense(tc.mass_matrix(verts, tris, kind="full"))
+    y = implicit_diffusion(x, t, ops)
+    for c in range(2):
+        ref = np.linalg.solve(M + t[c].item() * L, M @ x[:, c].numpy())
+        np.testing.assert_allclose(y[:, c].numpy(), ref, rtol=1e-9, atol=1e-12)
+    # and a batch of fields is the fields one by one
+    both = implicit_diffusion(torch.stack([x, 2 * x]), t, ops)
+    torch.testing.assert_close(both, torch.stack([y, 2 * y]))
+
+
 def test_diffusion_on_a_mesh_with_an_unreferenced_vertex() -> None:
     # load_mesh keeps unreferenced vertices; both methods give them 0 and the rest as without
     verts, tris = kuhn_mesh(2, k=4, jitter=0.2)

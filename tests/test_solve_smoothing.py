@@ -262,3 +262,27 @@ def test_smoothing_with_unreferenced_vertices(method: str) -> None:
     remap = torch.cumsum(used.long(), 0) - 1
     ref = tc.laplacian_smoothing(verts[used], remap[faces[keep]], method, iterations=2)
     torch.testing.assert_close(out[used], ref, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["explicit", "implicit", "taubin"])
+def test_a_batch_of_fields_is_smoothed_field_by_field(method: str) -> None:
+    # (B, V, C) fields: every one was dropped but the first
+    verts, faces = load("spot.obj")
+    gen = torch.Generator().manual_seed(0)
+    X = torch.randn(3, verts.shape[0], 2, dtype=torch.float64, generator=gen)
+    out = tc.laplacian_smoothing(verts, faces, method, iterations=2, pinned="boundary", X=X)
+    assert out.shape == X.shape
+    for b in range(3):
+        one = tc.laplacian_smoothing(verts, faces, method, iterations=2, pinned="boundary", X=X[b])
+        torch.testing.assert_close(out[b], one)
+
+
+def test_smoothing_steps_are_checked_up_front() -> None:
+    verts, faces = load("spot.obj")
+    for bad in (-1.0, 0.0, float("nan"), float("inf"), torch.tensor([0.1, 0.2])):
+        with pytest.raises(ValueError, match="step must be"):  # misleading errors inside before
+            tc.laplacian_smoothing(verts, faces, "implicit", step=bad)
+    with pytest.raises(TypeError, match="step must be a number"):
+        tc.laplacian_smoothing(verts, faces, "implicit", step="a")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="step must be positive"):
+        tc.nn.LaplacianSmoothing(step=-1.0)

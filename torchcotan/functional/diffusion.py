@@ -150,7 +150,8 @@ def implicit_diffusion(
     x: Tensor, t: Tensor, ops: AnyOperators, keep_factors: bool | None = None
 ) -> Tensor:
     """``(M + t_c L)^{-1} M x_c`` per channel c: one backward-Euler step of heat flow for time t_c,
-    by sparse Cholesky.
+    by sparse Cholesky; M is the eigenproblem's, as in ``spectral_diffusion`` (the full matrix
+    ``ops.mass_values`` where ``compute_operators(kind="full")`` stored it).
 
     Channels with equal times share one factorisation and one multi-right-hand-side solve (at
     initialisation all times are equal); each distinct time costs one factorisation.
@@ -175,8 +176,13 @@ def implicit_diffusion(
     # a vertex without simplices (zero mass, an empty row of L) gets an identity row: its
     # right-hand side is 0, so it holds 0, as in spectral diffusion
     isolated = (mass <= 0) & (ops.pattern.diagonal(L.detach()) == 0)
-    m_on_pattern = ops.pattern.diagonal_values(mass + isolated.to(mass.dtype))
-    rhs = mass[:, None] * x
+    if ops.mass_values is None:
+        m_on_pattern = ops.pattern.diagonal_values(mass + isolated.to(mass.dtype))
+    else:  # the eigenproblem's full M, as spectral diffusion uses it
+        m_on_pattern = ops.pattern.add_diagonal(
+            ops.mass_values.to(x.dtype), isolated.to(mass.dtype)
+        )
+    rhs = _mass_times(x, ops)
     flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
     times, group = torch.unique(t.detach(), return_inverse=True)
     keep = times.shape[0] <= 8 if keep_factors is None else keep_factors

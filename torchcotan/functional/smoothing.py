@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import math
+from typing import Any
+
 import torch
 from torch import Tensor
 
@@ -95,10 +98,11 @@ def laplacian_smoothing(
         rebuild: recompute L and M from the current positions at every step (only when X is the
             positions); default False keeps the operators of the input.
         pinned: vertices that keep their values: a (V,) bool mask, indices, or "boundary".
-        X: (V, C) field to smooth; default ``verts``.
+        X: (V, C) field to smooth, or (B, V, C) fields; default ``verts``.
 
     Returns:
-        (V, C) smoothed field, differentiable w.r.t. verts, X and step.
+        the smoothed field(s), shaped like X (default (V, m)), differentiable w.r.t. verts, X
+        and step.
     """
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
@@ -107,10 +111,18 @@ def laplacian_smoothing(
     mesh = as_mesh(verts, simplices)
     if verts.ndim != 2:
         raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")
+    if step is not None:
+        check_step(step)
     if rebuild and X is not None:
         raise ValueError("rebuild=True smooths the positions themselves: pass X=None")
     L, M = operators = mesh.operator_values(verts)  # checks verts once
-    field = verts if X is None else check_field(X, mesh.num_verts, None)[0][0]
+    if X is None:
+        field, shape = verts, None
+    else:
+        fields, batched = check_field(X, mesh.num_verts, None)  # (B, V, C)
+        shape = tuple(fields.shape) if batched else None
+        # the steps act on every channel alike: a batch of fields is one (V, B C) field
+        field = fields.permute(1, 0, 2).reshape(mesh.num_verts, -1) if batched else fields[0]
     t = default_step(mesh, verts, method, operators) if step is None else step
     mask = _pinned_mask(mesh, pinned, verts.device)
     x = field
@@ -127,7 +139,27 @@ def laplacian_smoothing(
         x = new if mask is None else torch.where(mask[:, None], field, new)
         if rebuild:
             L, M = mesh.operator_values(x)
+    if shape is not None:
+        B, V, C = shape
+        return x.reshape(V, B, C).permute(1, 0, 2)
     return x
+
+
+def check_step(step: Any, name: str = "step") -> None:
+    """A smoothing step: a positive finite number, or a one-element floating tensor of one."""
+    if isinstance(step, Tensor):
+        if step.numel() != 1 or not step.is_floating_point():
+            raise ValueError(
+                f"{name} must be a number or a one-element floating tensor, got {step.dtype} "
+                f"of shape {tuple(step.shape)}"
+            )
+        value = float(step.detach())
+    elif isinstance(step, bool) or not isinstance(step, int | float):
+        raise TypeError(f"{name} must be a number, got {type(step).__name__}")
+    else:
+        value = float(step)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be positive and finite, got {value}")
 
 
 def _divide(y: Tensor, d: Tensor) -> Tensor:

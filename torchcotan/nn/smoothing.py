@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from ..functional.smoothing import laplacian_smoothing
+from ..functional.smoothing import check_step, laplacian_smoothing
 from ..simplex_mesh import SimplexMesh
 
 
@@ -35,6 +35,8 @@ class LaplacianSmoothing(nn.Module):
         super().__init__()
         self.method, self.iterations, self.taubin_mu = method, iterations, taubin_mu
         self.rebuild, self.pinned = rebuild, pinned
+        if step is not None:
+            check_step(step)
         if learn_step:
             if step is None or step <= 0:
                 raise ValueError(f"learn_step=True needs a positive initial step, got {step!r}")

@@ -105,6 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.labels,
                 args.cut,
                 args.up,
+                elev=args.elev,
+                azim=args.azim,
             )
             print(f"wrote {str(path)!r}")
             return 0
