@@ -207,3 +207,24 @@ def test_counts_take_numpy_and_tensor_integers_and_reject_others(tmp_path) -> No
     not_a_folder.write_text("")
     with pytest.raises(ValueError, match="cache_dir must be a folder"):
         tc.compute_operators(verts, tris, k=5, cache_dir=not_a_folder)
+
+
+def test_smoothing_pins_solves_and_signatures_check_their_numbers() -> None:
+    verts, tris = kuhn_mesh(2, k=3)
+    for bad in (
+        torch.tensor([0, 99]),
+        torch.tensor([-1]),
+        torch.tensor([0.0, 1.0]),
+        torch.zeros(2, 2, dtype=torch.int64),
+    ):
+        with pytest.raises(ValueError, match="pinned indices must be"):  # IndexError, or silent
+            tc.laplacian_smoothing(verts, tris, "implicit", pinned=bad)
+    B = torch.ones(verts.shape[0], 1, dtype=torch.float64)
+    for t in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="t must be positive and finite"):
+            tc.solve_shifted(verts, tris, B, t)
+    evals, evecs = tc.laplacian_eigs(verts, tris, 4)
+    with pytest.raises(ValueError, match="times must be finite and >= 0"):
+        tc.heat_kernel_signature(evals, evecs, torch.tensor([-1.0, 1.0], dtype=torch.float64))
+    with pytest.raises(ValueError, match="must share dtype and device"):
+        tc.heat_kernel_signature(evals.float(), evecs, 3)

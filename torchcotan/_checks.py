@@ -165,6 +165,11 @@ def check_eigenpairs(evals: Any, evecs: Any) -> None:
             "evals and evecs must have shapes (k,) and (V, k), got "
             f"{tuple(evals.shape)} and {tuple(evecs.shape)}"
         )
+    if evals.dtype != evecs.dtype or evals.device != evecs.device:
+        raise ValueError(
+            f"evals and evecs must share dtype and device, got {evals.dtype} on {evals.device} "
+            f"and {evecs.dtype} on {evecs.device}"
+        )
 
 
 def check_count_or_tensor(value: Any, name: str) -> None:

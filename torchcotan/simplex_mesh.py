@@ -318,8 +318,10 @@ class SimplexMesh:
         if isinstance(t, Tensor) and t.numel() != 1:
             raise ValueError(f"t must be a scalar, got shape {tuple(t.shape)}")
         value = float(t.detach()) if isinstance(t, Tensor) else float(t)
-        if value <= 0:
-            raise ValueError(f"t must be positive (M + t L is then positive definite), got {value}")
+        if not value > 0 or value == float("inf"):  # NaN fails the first test
+            raise ValueError(
+                f"t must be positive and finite (M + t L is then positive definite), got {value}"
+            )
         values = self.shifted_values(verts, t, kind)
         return spd_solve(self.pattern, values, B, slot=f"shifted-{kind}")
 

@@ -85,6 +85,8 @@ def heat_kernel_signature(
     check_eigenpairs(evals, evecs)
     check_count_or_tensor(times, "times")
     t = default_times(evals, times) if isinstance(times, int) else times.to(evals)
+    if not bool(torch.isfinite(t).all()) or bool((t < 0).any()):
+        raise ValueError(f"heat kernel times must be finite and >= 0, got {t.detach().tolist()}")
     decay = heat_decay(evals, t)  # (k, T)
     hks = (evecs * evecs) @ decay
     if mass is not None:

@@ -61,6 +61,16 @@ def _pinned_mask(
                 f"a pinned mask must have shape ({mesh.num_verts},), got {tuple(pinned.shape)}"
             )
         return pinned.to(device)
+    if pinned.is_floating_point() or pinned.is_complex() or pinned.ndim != 1:
+        raise ValueError(
+            f"pinned indices must be a 1-D integer tensor, got {pinned.dtype} of shape "
+            f"{tuple(pinned.shape)}"
+        )
+    if pinned.numel() and not (int(pinned.min()) >= 0 and int(pinned.max()) < mesh.num_verts):
+        raise ValueError(
+            f"pinned indices must be in [0, {mesh.num_verts}), got {int(pinned.min())}.."
+            f"{int(pinned.max())}"
+        )
     mask = torch.zeros(mesh.num_verts, dtype=torch.bool, device=device)
     mask[pinned.to(device).long()] = True
     return mask
