@@ -212,3 +212,14 @@ def test_float32_packed_sums_are_accurate() -> None:
             packed.verts.float(), packed.simplices, method, vert_to_mesh=packed.vert_to_mesh
         )
         assert abs(float(got) - float(ref)) <= 1e-4 * abs(float(ref))
+
+
+def test_packed_loss_checks_its_mesh_indices() -> None:
+    verts, faces = load("spot.obj")
+    V = verts.shape[0]
+    with pytest.raises(TypeError, match="vert_to_mesh must hold integer mesh indices"):
+        tc.laplacian_smoothing_loss(verts, faces, vert_to_mesh=torch.zeros(V))
+    with pytest.raises(ValueError, match="vert_to_mesh must be >= 0"):
+        tc.laplacian_smoothing_loss(verts, faces, vert_to_mesh=torch.full((V,), -1))
+    with pytest.raises(ValueError, match="num_meshes needs vert_to_mesh"):
+        tc.laplacian_smoothing_loss(verts, faces, num_meshes=2)  # was ignored

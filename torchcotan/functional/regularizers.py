@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from .._checks import check_int
 from ..simplex_mesh import SimplexMesh
 from ._mesh import as_mesh
 
@@ -90,6 +91,10 @@ def _mean_per_mesh(
     per_vertex: Tensor, vert_to_mesh: Tensor | None, num_meshes: int | None
 ) -> Tensor:
     acc = per_vertex.to(_accumulation_dtype(per_vertex))
+    if num_meshes is not None:
+        num_meshes = check_int(num_meshes, "num_meshes")
+        if vert_to_mesh is None:
+            raise ValueError("num_meshes needs vert_to_mesh (the mesh of every vertex)")
     if vert_to_mesh is None:
         if acc.numel() == 0:
             return per_vertex.sum()  # 0, and differentiable
@@ -98,6 +103,10 @@ def _mean_per_mesh(
         raise ValueError(
             f"vert_to_mesh must have shape ({per_vertex.shape[0]},), got {tuple(vert_to_mesh.shape)}"
         )
+    if vert_to_mesh.is_floating_point() or vert_to_mesh.dtype == torch.bool:
+        raise TypeError(f"vert_to_mesh must hold integer mesh indices, got {vert_to_mesh.dtype}")
+    if vert_to_mesh.numel() and int(vert_to_mesh.min()) < 0:
+        raise ValueError(f"vert_to_mesh must be >= 0, got {int(vert_to_mesh.min())}")
     present = int(vert_to_mesh.max()) + 1 if vert_to_mesh.numel() else 0
     count = present if num_meshes is None else num_meshes
     if count < present:
