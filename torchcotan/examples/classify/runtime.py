@@ -77,8 +77,9 @@ def read_model_file(path: str | os.PathLike[str], fmt: str, what: str) -> dict[s
     try:
         ckpt = torch.load(path, weights_only=True)
     except Exception as err:  # torch.load raises many kinds on a damaged or foreign file
+        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
         raise ValueError(
-            f"cannot read {str(path)!r} as a model file ({type(err).__name__}: {err})"
+            f"cannot read {str(path)!r} as a model file ({type(err).__name__}: {first})"
         ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
         got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__
