@@ -80,7 +80,8 @@ def heat_kernel_signature(
             (with the default times, a uniformly scaled shape then has the same signature).
 
     Returns:
-        (V, T) signatures, differentiable w.r.t. evals and evecs.
+        (V, T) signatures, differentiable w.r.t. evals and evecs (default times are computed
+        from the detached evals: constants of the gradient).
     """
     check_eigenpairs(evals, evecs)
     check_count_or_tensor(times, "times")
@@ -112,7 +113,8 @@ def wave_kernel_signature(
             mass, which with the default energies makes it invariant to a uniform scaling.
 
     Returns:
-        (V, E) signatures, differentiable w.r.t. evals and evecs.
+        (V, E) signatures, differentiable w.r.t. evals and evecs (default energies and band
+        width are computed from the detached evals: constants of the gradient).
     """
     check_eigenpairs(evals, evecs)
     check_count_or_tensor(energies, "energies")
