@@ -228,3 +228,10 @@ def test_smoothing_pins_solves_and_signatures_check_their_numbers() -> None:
         tc.heat_kernel_signature(evals, evecs, torch.tensor([-1.0, 1.0], dtype=torch.float64))
     with pytest.raises(ValueError, match="must share dtype and device"):
         tc.heat_kernel_signature(evals.float(), evecs, 3)
+
+
+def test_compute_operators_takes_a_simplex_mesh() -> None:
+    verts, tris = kuhn_mesh(2, k=3)
+    mesh = tc.SimplexMesh(tris, verts.shape[0])
+    a, b = tc.compute_operators(verts, mesh, k=5), tc.compute_operators(verts, tris, k=5)
+    assert torch.equal(a.evals, b.evals) and torch.equal(a.grad_values, b.grad_values)  # type: ignore[arg-type]

@@ -188,7 +188,11 @@ def _parser() -> argparse.ArgumentParser:
     feats.add_argument(
         "--no-scale-invariant", action="store_true", help="raw HKS/WKS, not mass-normalised"
     )
-    feats.add_argument("--cache", help="operator cache folder (default ~/.cache/torchcotan)")
+    feats.add_argument(
+        "--cache",
+        help="operator cache folder (default $XDG_CACHE_HOME/torchcotan/operators, i.e. "
+        "~/.cache/torchcotan/operators)",
+    )
     feats.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
     feats.add_argument(
         "--robust",

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ._checks import check_simplices
 from .functional.robust import robust_triangulation, unmargined_simplices
 from .simplex_mesh import SimplexMesh
 from .topology import repeats_a_vertex, simplex_facets, vertex_components
@@ -60,6 +61,7 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
     Degenerate simplices give angles of no meaning (those of the Gram matrix's pseudo-inverse);
     ``mesh_report`` leaves them out.
     """
+    simplices = check_simplices(simplices)
     n = simplices.shape[1] - 1
     if n < 2:
         raise ValueError(f"dihedral angles need simplices of dimension n >= 2, got n = {n}")

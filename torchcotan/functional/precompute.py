@@ -69,7 +69,7 @@ def _cache_key(
 
 def compute_operators(
     verts: Tensor,
-    simplices: Tensor,
+    simplices: Tensor | SimplexMesh,
     k: int = 128,
     kind: str = "lumped",
     cache_dir: str | os.PathLike[str] | None = None,
@@ -80,7 +80,8 @@ def compute_operators(
     cached on disk.
 
     Args:
-        verts: (V, m) positions; simplices: (S, n + 1), any simplex dimension.
+        verts: (V, m) positions; simplices: (S, n + 1), any simplex dimension (or a
+            ``SimplexMesh``, whose simplices are used).
         k: number of eigenpairs (1 <= k <= V).
         kind: mass matrix of the eigenproblem: "lumped" (the default, DiffusionNet's),
             "voronoi" (triangle meshes; ``mass`` is then its diagonal) or "full" (the consistent
@@ -104,6 +105,8 @@ def compute_operators(
         ``Operators`` on the device and with the dtype of verts (their ``simplices`` are the
         input's, as int64).
     """
+    if isinstance(simplices, SimplexMesh):  # its connectivity (the operators are rebuilt)
+        simplices = simplices.simplices
     simplices = check_simplices(simplices)
     if not isinstance(verts, Tensor):
         raise TypeError(f"verts must be a torch.Tensor, got {type(verts).__name__}")
