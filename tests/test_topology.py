@@ -97,6 +97,12 @@ def test_orient_finds_the_seam_of_a_moebius_strip_and_non_manifold_edges() -> No
     assert not bool(o.orientable.any()) and not bool(o.flips.any())
     seam = o.facets.faces[o.conflicts]
     assert seam.shape[0] >= 1 and bool((o.facets.counts[o.conflicts] == 2).all())
+    # scrambled winding: a spanning tree's orientation leaves a seam as short as the input's
+    # (it was every edge where the winding changed: 113 of them)
+    gen = torch.Generator().manual_seed(1)
+    flipped = torch.rand(faces.shape[0], generator=gen) < 0.4
+    scrambled = orient(torch.where(flipped[:, None], faces[:, [0, 2, 1]], faces))
+    assert int(scrambled.conflicts.sum()) <= int(o.conflicts.sum()) + 2
     # a fin: three triangles on one edge; the edge is a conflict, each side is oriented alone
     fin = torch.tensor([[0, 1, 2], [1, 0, 3], [0, 1, 4]])
     o = orient(fin)

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import numpy as np
 import scipy.sparse as sp
 import torch
+from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
 from scipy.sparse.csgraph import connected_components as _csgraph_components
 from torch import Tensor
 
@@ -152,7 +153,7 @@ class Orientation(NamedTuple):
     Attributes:
         flips: (S,) bool, the simplices to reverse (swap two vertices).
         orientable: (S,) bool, whether the simplex's component (across manifold facets) is
-            orientable; non-orientable components are left as given.
+            orientable; non-orientable components are oriented along a spanning tree.
         component: (S,) int64 component label (across manifold facets).
         conflicts: (F,) bool over ``facets.faces``: facets where the oriented simplices still
             disagree (the seam of a non-orientable component) or that are not manifold (more than
@@ -171,7 +172,10 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
     """Orient every orientable component consistently, keeping the orientation that most of it
     already has.
 
-    Simplices that repeat a vertex have no orientation: they are left as given (not flipped,
+    A non-orientable component (a Moebius strip) is oriented along a spanning tree of its
+    adjacency that crosses as few of the input's disagreements as it can (``conflicts`` then
+    marks one seam; a consistently wound strip keeps its winding). Simplices that repeat a
+    vertex have no orientation: they are left as given (not flipped,
     ``orientable`` False, a component of their own each) and the others are oriented without
     them. Components are those of ``simplex_components`` (across manifold facets). Each orientable
     component has two consistent orientations; the one whose simplices kept as given weigh more
@@ -211,9 +215,14 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
     keep = (weight[given] > weight[reversed_]) | (
         (weight[given] == weight[reversed_]) & (given < reversed_)
     )
-    flips = torch.from_numpy(orientable & ~keep)
+    flip = orientable & ~keep
     component = torch.from_numpy(np.minimum(given, reversed_).astype(np.int64))
     _, component = torch.unique(component, return_inverse=True)
+    if not orientable.all():
+        flip[~orientable] = _tree_orientation(
+            i.numpy(), j.numpy(), agree.numpy(), ~orientable, component.numpy(), w
+        )[~orientable]
+    flips = torch.from_numpy(flip)
     oriented = torch.where(flips[:, None], -signs, signs)
     still = oriented[i, opposite[:, 0]] == oriented[j, opposite[:, 1]]
     conflicts = f.counts.cpu() > 2
@@ -226,6 +235,52 @@ def orient(simplices: Tensor, weights: Tensor | None = None) -> Orientation:
         conflicts.to(dev),
         f,
     )
+
+
+def _tree_orientation(
+    i: np.ndarray,
+    j: np.ndarray,
+    agree: np.ndarray,
+    mask: np.ndarray,
+    component: np.ndarray,
+    weights: np.ndarray,
+) -> np.ndarray:
+    """(S,) flips that make the simplices of ``mask`` (non-orientable components) agree across
+    every edge of a spanning tree of their manifold adjacency (pairs i, j, consistent as given
+    where ``agree``), so that disagreements are left on a seam rather than wherever the input's
+    orientation changes; per component the choice that flips the smaller weight. Parities to
+    the root by pointer jumping (log of the tree depth passes)."""
+    S = mask.shape[0]
+    both = mask[i] & mask[j] & (i != j)
+    i, j, odd = i[both], j[both], (~agree[both]).astype(np.int64)
+    lo, hi = np.minimum(i, j), np.maximum(i, j)  # one entry per pair (two simplices may share
+    _, first = np.unique(lo * (S + 1) + hi, return_index=True)  # two facets): the first's parity
+    i, j, odd = lo[first], hi[first], odd[first]
+    root = S  # a virtual node linked to the first simplex of every component
+    firsts = np.unique(component[mask], return_index=True)[1]
+    starts = np.flatnonzero(mask)[firsts]
+    rows = np.concatenate([i, np.full(starts.size, root)])
+    cols = np.concatenate([j, starts])
+    # a minimum spanning tree that crosses as few of the input's disagreements as it can (cost
+    # 2 against 1): where the input is consistent but for a seam, nothing is flipped
+    cost = np.concatenate([1 + odd, np.ones(starts.size, dtype=np.int64)])
+    tree = minimum_spanning_tree(sp.csr_matrix((cost, (rows, cols)), shape=(S + 1, S + 1)))
+    graph = tree + tree.T
+    order, pred = breadth_first_order(graph, root, directed=True, return_predecessors=True)
+    anc = np.where(pred >= 0, pred, root)
+    anc[root] = root
+    acc = np.zeros(S + 1, dtype=np.int64)
+    reached = order[1:]
+    acc[reached] = np.asarray(graph[anc[reached], reached]).ravel().astype(np.int64) - 1
+    while (anc != root).any():
+        acc = acc ^ acc[anc]
+        anc = anc[anc]
+    flip = acc[:S].astype(bool) & mask
+    for c in np.unique(component[mask]):
+        members = mask & (component == c)
+        if weights[members & flip].sum() > weights[members & ~flip].sum():
+            flip[members] = ~flip[members]
+    return flip
 
 
 def _with_repeated(sub: Orientation, keep: Tensor, S: int, device: torch.device) -> Orientation:

@@ -122,13 +122,12 @@ def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
       reversed (``topology.orient``: every orientable component, across manifold edges, gets
       the consistent orientation that most of its area already has), so a few flipped faces
       change nothing (faces that repeat a vertex take no part). Where the sum still cancels
-      (below 1e-3 of the total: a cone-like vertex) and at the edges where a non-orientable
-      component's faces disagree (it is left as given: a Moebius strip's seam, more where its
-      winding is scrambled), N is the principal axis of the face normals instead, turned to
-      the side of the sum. A mesh given with every face reversed gets N reversed (its frames
-      are mirrored: the complex gradient features see a reflection). e_1 is the x axis
-      projected onto the tangent plane (the y axis when N is within 25 degrees of x), as in
-      DiffusionNet.
+      (below 1e-3 of the total: a cone-like vertex) and along the seam of a non-orientable
+      component (a Moebius strip, oriented along a spanning tree), N is the principal axis of
+      the face normals instead, turned to the side of the sum. A mesh given with every face
+      reversed gets N reversed (its frames are mirrored: the complex gradient features see a
+      reflection). e_1 is the x axis projected onto the tangent plane (the y axis when N is
+      within 25 degrees of x), as in DiffusionNet.
     - other n < m: d = n, the n principal directions of the incident simplices' tangent spaces
       (their signs are arbitrary: use such frames with sign-invariant features).
 
