@@ -145,8 +145,12 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
             ``L_ii / M_ii`` (the needles).
     """
     evals, evecs, info = _generalized_eigsh(L, M, k)
-    c = component_indicators(L, k).shape[1]
-    if c and L.shape[0]:
+    ind = component_indicators(L, k)
+    if ind.shape[1] and L.shape[0]:
+        # only indicators in the null space count (a vertex without edges but with L_ii > 0,
+        # as the robust Laplacian gives one, is a component that is not)
+        size = float(abs(L).sum(axis=0).max())
+        c = int(np.count_nonzero(np.abs(np.asarray(L @ ind)).max(axis=0) <= 1e-10 * size))
         ratio = L.diagonal() / np.maximum(M.diagonal(), np.finfo(float).tiny)
         scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
         noise = np.abs(evals[:c]) <= 1e-9 * scale
