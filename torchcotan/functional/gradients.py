@@ -20,7 +20,7 @@ from ..kernels import torch_ops
 from ..kernels.edges import degeneracy_tol, pair_index_table
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
-from ..topology import orient
+from ..topology import orient, repeats_a_vertex
 from ._mesh import as_mesh
 
 _WORK = torch.float64
@@ -222,7 +222,7 @@ def _principal_where(
 def _consistent_curve(segments: Tensor, V: int) -> bool:
     """Whether every vertex of the curve has at most two segments, one in and one out where it
     has two."""
-    proper = segments[segments[:, 0] != segments[:, 1]]  # a segment a -> a has no direction
+    proper = segments[~repeats_a_vertex(segments)]  # a segment a -> a has no direction
     out = torch.bincount(proper[:, 0], minlength=V)
     into = torch.bincount(proper[:, 1], minlength=V)
     both = out + into
@@ -237,7 +237,7 @@ def _consistently_oriented(mesh: SimplexMesh) -> bool:
     table = pair_index_table(2)
     uses = torch.zeros(E + 1, dtype=torch.int64, device=s.device)
     x_sum = uses.clone()
-    repeated = (s[:, 0] == s[:, 1]) | (s[:, 1] == s[:, 2]) | (s[:, 2] == s[:, 0])
+    repeated = repeats_a_vertex(s)
     for a, b in ((0, 1), (1, 2), (2, 0)):
         # E where the pair is a repeated vertex, and for every pair of a face that repeats one
         # (it has no orientation; orient leaves it out too)

@@ -150,11 +150,12 @@ def compute_operators(
             evals, evecs = pairs.evals.to(verts.dtype), pairs.evecs.to(verts.dtype)
         else:
             pattern = mesh.pattern
-            L_values, mass = mesh.operator_values(verts)
-            if kind == "voronoi":  # the diagonal of the eigenproblem is the one to project with
-                mass = mesh.operator_values(verts, kind).mass
+            # voronoi: its diagonal is the one to project with; full: the matrix, and as mass
+            # its row sums (the lumped masses)
+            L_values, mass = mesh.operator_values(verts, kind)
             if kind == "full":
-                mass_values = mesh.operator_values(verts, kind).mass
+                mass_values = mass
+                mass = pattern.matvec(mass, mass.new_ones(mesh.num_verts))
             if verts.dtype == torch.float64 and kind == "lumped":  # already what the solve takes
                 diag = pattern.diagonal_values(mass)
                 evals, evecs = pattern_eigs(pattern, L_values, diag, k)[:2]

@@ -144,8 +144,8 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
             large to solve densely; the message names the vertices with the largest
             ``L_ii / M_ii`` (the needles).
     """
-    evals, evecs, info = _generalized_eigsh(L, M, k)
-    ind = component_indicators(L, k)
+    ind = component_indicators(L, k)  # the solvers' known null space, and the snap's
+    evals, evecs, info = _generalized_eigsh(L, M, k, ind)
     if ind.shape[1] and L.shape[0]:
         # only indicators in the null space count (a vertex without edges but with L_ii > 0,
         # as the robust Laplacian gives one, is a component that is not)
@@ -159,12 +159,13 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
     return evals, evecs, info
 
 
-def _generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+def _generalized_eigsh(
+    L: Any, M: Any, k: int, null: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
     n = L.shape[0]
     notes: list[str] = []
     if choose_method(n, k) == "dense":
         return _dense(L, M, k, notes)
-    null = component_indicators(L, k)
     first = choose_method(n, k, L.nnz / max(n, 1), null.shape[1])
     ratio = L.diagonal() / M.diagonal()
     median = float(np.median(ratio)) if n else 1.0
