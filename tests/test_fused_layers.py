@@ -48,6 +48,32 @@ def test_dropout_keep_entries_are_independent() -> None:
         assert abs(float((a * b).mean()) / 0.25) < 5 / math.sqrt(a.numel())
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 1000])
+def test_relu_dropout_kernels_agree_with_the_torch_ops(dtype: torch.dtype, n: int) -> None:
+    # the numba kernel (one pass) and the torch backend's ops: the same entries, NaN and
+    # infinities as clamp_min_(0).mul_(mask) leave them; and the mask is dropout_keep's
+    import torchcotan.kernels.numba_cpu as numba_kernels
+    import torchcotan.kernels.torch_ops as torch_kernels
+    from torchcotan.nn._mlp import random_words, relu_dropout_
+
+    h = torch.randn(n, dtype=dtype, generator=_gen(n))
+    h[::7] = float("nan")
+    h[1::11] = float("inf")
+    h[2::13] = float("-inf")
+    words = random_words(n, h.device)
+    a = numba_kernels.relu_dropout_bits_(h.clone(), words)
+    b = torch_kernels.relu_dropout_bits_(h.clone(), words)
+    assert torch.equal(a.isnan(), b.isnan()) and torch.equal(a.nan_to_num(), b.nan_to_num())
+    assert bool((a.nan_to_num() >= 0).all())
+    torch.manual_seed(4)
+    fused = relu_dropout_(h.clone().view(-1, 1), 0.5)
+    torch.manual_seed(4)
+    plain = h.clone().view(-1, 1).clamp_min_(0.0).mul_(dropout_keep(h.view(-1, 1), 0.5))
+    assert torch.equal(fused.isnan(), plain.isnan())
+    assert torch.equal(fused.nan_to_num(), plain.nan_to_num())
+
+
 # ----------------------------------------------------------------------------- the fused MLP
 def _linears(sizes: tuple[int, ...], dtype: torch.dtype = torch.float64) -> list[nn.Linear]:
     torch.manual_seed(3)

@@ -32,6 +32,9 @@ tol, wbar)``
 ``vertex_gradient(verts, simplices, frames, scale,          (d, nnz) values of the vertex
 positions, nnz, tol)``                                      gradient operator, verts (V, m)
                                                             (``functional.gradients``)
+``relu_dropout_bits_(h, words)``                            h, in place: ReLU, then 0 where
+                                                            bit i % 64 of words[i // 64] is
+                                                            clear (h contiguous, words int64)
 ==========================================================  ====================================
 
 and the constants ``TAKES`` (what it supports, for error messages) and ``FORK_SAFE``. Shapes:

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from . import _numba_dense as nbd
 from . import _numba_simplex as nbk
 from . import _numba_sparse as nbs
 from .edges import pair_index_table, simplex_edge_order
@@ -291,3 +292,19 @@ def vertex_gradient(
             partial,
         )
     return torch.from_numpy(_sum_slabs(partial)).to(verts.dtype)
+
+
+def _dense(kernel: Any, work: int, *arrays: np.ndarray) -> None:
+    """Run an elementwise kernel of ``_numba_dense``: its serial twin on one torch thread or
+    small work (no thread pool touched), else in parallel on torch's thread count."""
+    if work < PARALLEL_WORK or torch.get_num_threads() == 1:
+        serial_twin(kernel)(*arrays)
+        return
+    with _threads():
+        kernel(*arrays)
+
+
+def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
+    flat = h.view(-1).numpy()  # h is contiguous (checked by the caller): in place
+    _dense(nbd.relu_dropout_bits, flat.size, flat, _np(words))
+    return h

@@ -350,3 +350,12 @@ def vertex_gradient(
     g = T @ (T[:, 1:].transpose(-1, -2) @ E)  # q_j = rows of R^{-T} E
     out = assemble_vertex_gradient(g, simplices, frames.to(_WORK), scale.to(_WORK), positions, nnz)
     return out.to(verts.dtype)
+
+
+def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
+    size = h.element_size()
+    ints = {8: torch.int64, 4: torch.int32, 2: torch.int16}[size]
+    shifts = torch.arange(8 * size, dtype=ints, device=h.device)
+    n = h.numel()
+    bits = (words.view(ints)[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
+    return h.clamp_min_(0.0).mul_(bits.view(h.shape).to(h.dtype))

@@ -26,6 +26,8 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
+from .. import _backend
+
 _INTS = {8: torch.int64, 4: torch.int32, 2: torch.int16}
 _SHIFTS: dict[tuple[torch.device, torch.dtype], Tensor] = {}
 
@@ -52,8 +54,7 @@ def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
     size = like.element_size()
     if p == 0.5 and size in _INTS:
         ints, n = _INTS[size], like.numel()
-        words = torch.empty((n + 63) // 64, dtype=torch.int64, device=like.device)
-        words = words.random_(-(2**63), None).view(ints)  # all bits uniform
+        words = random_words(n, like.device).view(ints)  # all bits uniform
         key = (like.device, ints)
         shifts = _SHIFTS.get(key)
         if shifts is None:
@@ -63,6 +64,24 @@ def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
         bits = (words[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
         return bits.mul_(pattern).view(like.dtype).view(like.shape)
     return torch.rand_like(like).ge_(p).mul_(scale)
+
+
+def random_words(n: int, device: torch.device) -> Tensor:
+    """(ceil(n / 64),) int64 words of uniform random bits from torch's default generator: the
+    bits of a p = 0.5 dropout mask of n entries (entry i keeps bit i % 64 of word i // 64)."""
+    return torch.empty((n + 63) // 64, dtype=torch.int64, device=device).random_(-(2**63), None)
+
+
+def relu_dropout_(h: Tensor, p: float) -> Tensor:
+    """In place: ``relu(h)``, then zero each entry with probability p (no 1 / (1 - p) scale: the
+    caller folds it into the next product). The mask is ``dropout_keep``'s, from the same draws
+    (``torch.manual_seed`` gives the same mask either way); for p = 0.5 on a contiguous CPU
+    float32 / float64 h, one fused pass of the backend's kernel instead of five torch passes."""
+    if p == 0.0:
+        return h.clamp_min_(0.0)
+    if p == 0.5 and h.is_contiguous() and h.element_size() in _INTS:
+        return _backend.select(h).relu_dropout_bits_(h, random_words(h.numel(), h.device))
+    return h.clamp_min_(0.0).mul_(dropout_keep(h, p))
 
 
 class _MiniMLP(torch.autograd.Function):
@@ -85,9 +104,7 @@ class _MiniMLP(torch.autograd.Function):
             h.addmm_(x, w.T)
         inputs = []
         for w, b, p, scale in zip(weights[1:], biases[1:], rates, scales, strict=True):
-            h.clamp_min_(0.0)
-            if p > 0.0:
-                h.mul_(dropout_keep(h, p))
+            relu_dropout_(h, p)
             inputs.append(h)
             h = torch.addmm(b, h, w.T, alpha=scale)
         ctx.save_for_backward(*parts, *inputs, *weights)
