@@ -448,8 +448,8 @@ def test_tets_and_several_components_keep_the_block_solver() -> None:
     assert eigsh.choose_method(3000, 16, 7.0, components=2) == "block"
     assert eigsh.choose_method(3000, 16, 7.0) == "arpack"
     assert eigsh.choose_method(20_000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
-    assert eigsh.choose_method(1500, 64, 7.0) == "arpack"  # small: k n <= ARPACK_MAX_KN
-    assert eigsh.choose_method(1500, 96, 7.0) == "block"
+    assert eigsh.choose_method(1500, 48, 7.0) == "arpack"  # small: k n <= ARPACK_MAX_KN
+    assert eigsh.choose_method(1500, 64, 7.0) == "block"
     assert eigsh.choose_method(eigsh.ARPACK_MAX_N + 1, 16, 7.0) == "block"
     assert eigsh.choose_method(400, 16, 7.0) == "dense"
     pairs = tc.laplacian_eigs(verts, tets, k=16)
@@ -481,3 +481,55 @@ def test_float32_input_is_solved_in_float64() -> None:
     v = verts.float().requires_grad_(True)
     tc.laplacian_eigs(v, faces, k=4).evals.sum().backward()
     assert v.grad is not None and v.grad.dtype == torch.float32
+
+
+def _copies(count: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` disjoint, translated copies of one irregular (perturbed) icosphere: every
+    nonzero eigenvalue of one copy is an eigenvalue of the whole with multiplicity ``count``."""
+    verts, faces = _sphere(2)
+    gen = torch.Generator().manual_seed(0)
+    verts = verts + 0.02 * torch.randn(verts.shape, generator=gen, dtype=verts.dtype)
+    shift = torch.tensor([4.0, 0.0, 0.0], dtype=verts.dtype)
+    V = verts.shape[0]
+    return (
+        torch.cat([verts + i * shift for i in range(count)]),
+        torch.cat([faces + i * V for i in range(count)]),
+    )
+
+
+def test_block_solver_finds_every_copy_of_a_many_fold_eigenvalue() -> None:
+    # 9 identical components: each eigenvalue 9 times, more than a block of 8 (the previous
+    # default) or 4 finds; those returned the wrong spectrum (relative error 9e-3) without a word
+    count, k = 9, 30
+    verts, faces = _copies(count)
+    one = verts.shape[0] // count
+    L1 = dense(tc.cotan_laplacian(verts[:one], faces[: faces.shape[0] // count]))
+    M1 = dense(tc.mass_matrix(verts[:one], faces[: faces.shape[0] // count]))
+    ref = np.sort(np.tile(scipy.linalg.eigh(L1, M1, eigvals_only=True), count))[:k]
+    pairs = tc.laplacian_eigs(verts, faces, k=k)
+    assert pairs.info.method.startswith("block")
+    assert any("solved again with block size" in note for note in pairs.info.notes)
+    np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-9, atol=1e-9 * ref[-1])
+
+
+def test_largest_multiplicity() -> None:
+    from torchcotan.linalg.block_eigs import largest_multiplicity
+
+    assert largest_multiplicity(np.array([])) == 0
+    assert largest_multiplicity(np.array([3.0])) == 1
+    assert largest_multiplicity(np.array([0.0, 1e-17, 2.0, 2.0 + 1e-12, 2.0 + 2e-12, 5.0])) == 3
+    assert largest_multiplicity(np.array([1.0, 1.0 + 1e-6, 1.0 + 2e-6])) == 1  # near, distinct
+    assert largest_multiplicity(np.array([0.0, 1e-20, 3e-20, 1.0])) == 3  # zeros: absolute floor
+
+
+def test_block_solver_multiplicity_confirmed_by_inertia() -> None:
+    # the icosphere's 5-fold eigenvalues fill a block of 4: an inertia count confirms that no
+    # copy is missing (no second solve), and the spectrum is the dense one
+    verts, faces = _sphere(4)
+    pairs = tc.laplacian_eigs(verts, faces, k=60)
+    assert pairs.info.method == "block"
+    assert any("checked" in note for note in pairs.info.notes)
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 59))
+    np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10 * ref[-1])

@@ -79,6 +79,12 @@ _DANGER = 1e-9  # an old direction that a group picked up more of than this is p
 _TOO_MUCH = 1e-5  # a group that picked up more than this from the old basis halves the next
 _MAX_DANGER = 64  # at most this many old directions are projected every step
 _BASIS_BYTES = 2**31  # the default basis stays within this, where k allows
+DEFAULT_BLOCK = 4
+"""The default block size. Measured (one thread, basis 2 k + 32, k = 32, 64, 128): b = 4 took
+0.65-0.86x the time of b = 8 on surfaces of 1,500 (SHREC07), 4,800 and 19,600 vertices and on a
+5,400-vertex tetrahedral bunny (0.068 s against 0.080 s at 1,500 vertices and k = 128, 0.69 s
+against 0.84 s at 19,600); b = 2, 3 and 5 were slower than 4 almost everywhere."""
+SAFE_BLOCK = 8  # the smallest block of a solve again for a multiple eigenvalue
 
 
 def single_threaded_blas() -> AbstractContextManager[Any]:
@@ -462,6 +468,8 @@ def block_eigsh(
     max_solves: int | None = None,
     seed: int = 0,
     nullspace: np.ndarray | None = None,
+    notes: list[str] | None = None,
+    check: Callable[[np.ndarray], bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The k smallest eigenpairs of ``L x = lambda M x`` by block Krylov-Schur on ``(L - sigma M)^{-1} M``.
 
@@ -472,15 +480,23 @@ def block_eigsh(
         sigma: the shift, below the smallest eigenvalue (so that ``L - sigma M`` is positive
             definite; the caller has factored it into ``solve``).
         solve: ``solve(B)`` = ``(L - sigma M)^{-1} B`` for a C-contiguous (n, r) float64 B.
-        block_size: b, the right-hand sides per solve (default 8). Eigenvalues of multiplicity
-            up to b are found for certain; beyond, only as rounding reveals them.
+        block_size: b, the right-hand sides per solve. A block Krylov space holds at most b
+            directions of an eigenspace, so eigenvalues of multiplicity up to b are found for
+            certain; beyond, only as rounding reveals them. None (the default): b = 4
+            (``DEFAULT_BLOCK``, the fastest measured), and where the result holds an eigenvalue
+            b times or more (an exact multiplicity, such as a symmetric mesh's, that may have
+            more copies than the block could find), ``check`` decides, and where it does not
+            accept them the problem is solved again with a block of twice that multiplicity,
+            at least ``SAFE_BLOCK``, until no eigenvalue fills its block (or the basis cannot
+            hold a larger one): every copy of a multiple eigenvalue is found for certain.
         max_basis: the most basis vectors kept before a thick restart (default 4 k + 96, at
             most n / 2: a basis nearly as large as the space, where eigenvectors can be missed
             for good at a restart, is left to other methods; and at most what fits in 2 GiB
             where that still leaves k + 4 b).
         tol: convergence when the residual ``||A y - theta y||_M <= tol * theta`` for each
             of the k wanted Ritz pairs of ``A = (L - sigma M)^{-1} M``.
-        max_solves: the most right-hand sides solved before giving up (default 40 k + 1000).
+        max_solves: the most right-hand sides solved before giving up (default 40 k + 1000),
+            in each solve.
         seed: seeds the random start block (and any refills of dependent directions).
         nullspace: (n, c) vectors known to span part of L's null space (for a Laplacian, the
             indicator vectors of the connected components), or None. They are returned as the
@@ -488,6 +504,10 @@ def block_eigsh(
             their theta ``-1 / sigma`` dwarfs the others, and a null vector found by the
             iteration stays in its small eigenproblems, whose rounding then limits the
             residuals of the others to about ``eps * lambda_k / |sigma|``.
+        notes: a list that gets a line for each solve again with a larger block, or None.
+        check: with ``block_size=None``, called with the eigenvalues (k,) where one fills its
+            block: True accepts them (say, a count of the eigenvalues below a bound by
+            Sylvester's law of inertia, as ``eigsh`` does); None solves again.
 
     Returns:
         ``evals`` (k,) ascending and ``evecs`` (n, k) with ``evecs^T M evecs = I``.
@@ -497,9 +517,56 @@ def block_eigsh(
             (which must hold ``k + 2 block_size`` vectors).
     """
     with single_threaded_blas():
-        return _block_eigsh(
-            L, M, k, sigma, solve, block_size, max_basis, tol, max_solves, seed, nullspace
+        if block_size is not None:
+            return _block_eigsh(
+                L, M, k, sigma, solve, block_size, max_basis, tol, max_solves, seed, nullspace
+            )
+        b = DEFAULT_BLOCK
+        evals, evecs = _block_eigsh(
+            L, M, k, sigma, solve, b, max_basis, tol, max_solves, seed, nullspace
         )
+        # the given null vectors come first, as the eigenvalue-0 pairs: not found by the blocks
+        given = 0 if nullspace is None else np.asarray(nullspace).reshape(L.shape[0], -1).shape[1]
+        while True:
+            copies = largest_multiplicity(evals[min(given, k) :])
+            if copies < b:
+                return evals, evecs
+            if check is not None and check(evals):
+                if notes is not None:
+                    notes.append(f"block: an eigenvalue found {copies} times, checked")
+                return evals, evecs
+            wider = max(SAFE_BLOCK, 2 * copies)
+            try:
+                evals, evecs = _block_eigsh(
+                    L, M, k, sigma, solve, wider, max_basis, tol, max_solves, seed, nullspace
+                )
+            except NotConvergedError as err:  # e.g. no room for the wider block: keep these
+                if notes is not None:
+                    notes.append(
+                        f"block: an eigenvalue found {copies} times with block size {b}; "
+                        f"block size {wider} failed ({err})"
+                    )
+                return evals, evecs
+            if notes is not None:
+                notes.append(
+                    f"block: an eigenvalue found {copies} times with block size {b}: "
+                    f"solved again with block size {wider}"
+                )
+            b = wider
+
+
+def largest_multiplicity(evals: np.ndarray, rtol: float = 1e-8) -> int:
+    """The length of the longest run of equal values in the ascending ``evals`` (neighbours
+    within ``rtol`` of their size, or of ``rtol`` times the largest size near zero); 0 for none."""
+    if evals.size == 0:
+        return 0
+    size = np.abs(evals)
+    tol = rtol * np.maximum(np.maximum(size[1:], size[:-1]), rtol * float(size.max()))
+    best = run = 1
+    for equal in np.diff(evals) <= tol:
+        run = run + 1 if equal else 1
+        best = max(best, run)
+    return best
 
 
 def _block_eigsh(
@@ -508,7 +575,7 @@ def _block_eigsh(
     k: int,
     sigma: float,
     solve: Solve,
-    block_size: int | None,
+    block_size: int,
     max_basis: int | None,
     tol: float,
     max_solves: int | None,
@@ -522,7 +589,7 @@ def _block_eigsh(
     null = _null_basis(L, nullspace, n, scale, mass)
     if null.shape[1] >= k:  # nothing to iterate for
         return _rayleigh_ritz(L, null[:, :k], scale)
-    b = block_size if block_size is not None else 8
+    b = block_size
     if max_basis is None:  # 4 k + 96, within half the space and (past k + 4 b) 2 GiB
         mmax = min(4 * k + 96, n // 2, max(k + 4 * b, _BASIS_BYTES // (8 * n)))
     else:

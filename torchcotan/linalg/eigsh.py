@@ -16,11 +16,14 @@ is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
   symmetric LDL^T factorisation of ``L - tau M`` (``count_below``). If that number is not the
   number of pairs found below tau, or cannot be had, the block solver runs instead
   (``SolveInfo.notes`` says so).
-- otherwise the block Krylov-Schur solver of ``block_eigs``, 8 right-hand sides per solve,
+- otherwise the block Krylov-Schur solver of ``block_eigs``, 4 right-hand sides per solve,
   given the indicator vectors of the connected components of L's graph (its null space) as the
-  zero eigenpairs; it finds multiplicities up to 8 for certain. Where it cannot run (k above
-  about n / 2, too many for its basis) or does not converge within its budget of solves, ARPACK
-  computes the pairs instead.
+  zero eigenpairs. Where an eigenvalue comes out 4 times or more (a symmetric mesh's exact
+  multiplicity, which could have more copies than a block of 4 finds), the inertia count
+  checks that no copy is missing below the k-th eigenvalue, and where it cannot confirm that
+  the solver runs again with a block of twice that multiplicity (at least 8): every copy is
+  found. Where it cannot run (k above about n / 2, too many for its basis) or does not
+  converge within its budget of solves, ARPACK computes the pairs instead.
 """
 
 from __future__ import annotations
@@ -42,27 +45,23 @@ from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 # k is above a quarter of them (n = 600, k = 128: 0.067 s dense, 0.068 s ARPACK, 0.115 s block);
 # above, the block solver, with a basis of 2 k + 32 on meshes up to 20k vertices (at n = 1500,
 # k = 128: 0.155 s against 0.229 s with its large-mesh default of 4 k + 96, whose Ritz steps cost
-# more than they save there). ARPACK is faster for small k (0.010 s against 0.024 s at n = 1500,
-# k = 16) but can miss copies of multiple eigenvalues (symmetric meshes): it runs only where an
-# inertia count checks it. ARPACK's crossover, measured the same way (one thread, its time with
-# the inertia check against the block solver's): at n = 1500 (SHREC07), k = 16: 9.6 ms against
-# 16 ms; a 20k-vertex surface, k = 16: 0.18 s against 0.28 s; k = 32: 0.36 s against 0.38 s (a
-# wash); k = 64: ARPACK 1.5x slower. Tets (about 15 entries per row of L) fill in more: their LDL^T for the check costs as
-# much as ARPACK saves (5k tets, k = 16: 0.105 s against 0.101 s), so they keep the block solver.
-# So do larger surfaces, whose LDL^T grows faster than ARPACK's gain: compute_operators at k = 16
-# on 50k and 100k vertices took the same time either way (1.1 s, 3.0 s).
-# Once ARPACK ran on the standard problem of a diagonal M (no M products), its crossover with
-# the block solver moved up on small surfaces, where the block solver's per-step Python cost
-# weighs most (compute_operators without gradients, one thread, ARPACK with its check against
-# the block solver): n = 1000, k = 96: 48 ms against 57 ms, k = 128: 106 against 99;
-# SHREC07 (n = 1500), k = 64: 45 against 54, k = 96: 78 against 76; n = 3000, k = 48: 71
-# against 73, k = 64: 110 against 85; n = 5000, k = 16: 65 against 77, k = 32: 99 against 94;
-# n = 20k, k = 16: 285 against 307, k = 32: 436 against 403. So ARPACK up to k = 24, or
-# further while k n <= 120k.
+# more than they save there). ARPACK can miss copies of multiple eigenvalues (symmetric
+# meshes): it runs only where an inertia count checks it. Tets (about 15 entries per row of L)
+# fill in more: their LDL^T for the check costs as much as ARPACK saves, so they keep the block
+# solver; so do surfaces with several components (ARPACK would find their null space too).
+# ARPACK's crossover with the block solver (block size 4), measured as compute_operators
+# without gradients, one thread, ARPACK with its inertia check against the block solver, in ms
+# (8 SHREC07 meshes of 1,500 vertices; bunnies simplified to 3k, 5k and 20k vertices):
+#   n = 1500: k = 16: 15-17 against 17-19, k = 32: 19-24 / 23-27, k = 48: 26-32 / 31-34,
+#             k = 64: 35-46 / 37-43 (a wash), k = 96: 66-89 / 54-61;
+#   n = 3000: k = 16: 33 / 34, k = 32: 45 / 45, k = 48: 69 / 58;
+#   n = 5000: k = 16: 58 / 58, k = 24: 66 / 64, k = 32: 85 / 76;
+#   n = 20k:  k = 16: 280 / 223, k = 32: 413 / 294.
+# So ARPACK up to k = 16, or further while k n <= 80k, on surfaces of at most 5,000 vertices.
 DENSE_LIMIT = 500
-ARPACK_MAX_K = 24
-ARPACK_MAX_KN = 120_000
-ARPACK_MAX_N = 20_000
+ARPACK_MAX_K = 16
+ARPACK_MAX_KN = 80_000
+ARPACK_MAX_N = 5_000
 ARPACK_MAX_ROW = 10.0  # mean entries per row of L (diagonal included)
 INERTIA_MARGIN = 1e-4  # tau = lambda_k (1 + margin): the window where a near-multiple counts
 SMALL_BASIS_LIMIT = 20_000
@@ -240,7 +239,16 @@ def _shift_invert(
     basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
         evals, evecs = block_eigsh(
-            L, M, k, sigma, solve, max_solves=BLOCK_MAX_SOLVES, nullspace=null, max_basis=basis
+            L,
+            M,
+            k,
+            sigma,
+            solve,
+            max_solves=BLOCK_MAX_SOLVES,
+            nullspace=null,
+            max_basis=basis,
+            notes=notes,
+            check=lambda evals: all_found_below_last(L, M, evals),
         )
         return evals, evecs, "block"
     except NotConvergedError:
@@ -291,6 +299,20 @@ def count_below(L: Any, M: Any, tau: float) -> int | None:
     if not np.array_equal(lu.perm_r, lu.perm_c):
         return None
     return int(np.count_nonzero(lu.U.diagonal() < 0))
+
+
+def all_found_below_last(L: Any, M: Any, evals: np.ndarray) -> bool:
+    """Whether the ascending ``evals`` hold every eigenvalue of the pencil below their last
+    value, copies included: the inertia count (``count_below``) halfway between the last value
+    and the one before it (the k-th eigenvalue may have more copies past k, which the check must
+    not count) equals the number found there. False where no count can be had."""
+    last = evals[-1]
+    lower = np.flatnonzero(evals < last - 1e-8 * max(abs(last), 1e-300))
+    if lower.size == 0:
+        return False
+    j = int(lower[-1]) + 1  # evals[j:] are the last value's copies
+    below = count_below(L, M, 0.5 * (float(evals[j - 1]) + float(last)))
+    return below == j
 
 
 def component_indicators(L: Any, k: int) -> np.ndarray:
