@@ -533,3 +533,17 @@ def test_block_solver_multiplicity_confirmed_by_inertia() -> None:
     M = dense(tc.mass_matrix(verts, faces))
     ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 59))
     np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10 * ref[-1])
+
+
+def test_sparse_times_dense_is_scipys_product() -> None:
+    from torchcotan.linalg.block_eigs import sparse_times_dense
+
+    rng = np.random.default_rng(0)
+    A = scipy.sparse.random(40, 30, density=0.2, random_state=1, format="csr")
+    X = rng.standard_normal((30, 7))
+    ref = A @ X
+    for B, Y in ((A, X), (A, np.asfortranarray(X)), (A.tocsc(), X), (A.astype(np.float32), X)):
+        out = sparse_times_dense(B, Y)
+        assert out.shape == (40, 7) and out.flags.c_contiguous
+        tol = 1e-6 if B.dtype == np.float32 else 1e-14  # A rounded to float32
+        np.testing.assert_allclose(out, ref, rtol=tol, atol=tol)

@@ -308,3 +308,21 @@ def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
     flat = h.view(-1).numpy()  # h is contiguous (checked by the caller): in place
     _dense(nbd.relu_dropout_bits, flat.size, flat, _np(words))
     return h
+
+
+def csr_dense_product(
+    indptr: np.ndarray, indices: np.ndarray, data: np.ndarray, X: np.ndarray
+) -> np.ndarray:
+    """``A @ X`` (n, r), C-ordered, for the float64 CSR matrix (indptr, indices, data) and a
+    float64 X (n', r): the serial CSR kernel (several times faster than scipy's ``csr_matvecs``
+    for tens of columns; serial, so that it never starts numba's thread pool, and fork safe)."""
+    x = np.ascontiguousarray(X, dtype=np.float64)
+    out = np.empty((indptr.shape[0] - 1, x.shape[1]))
+    serial_twin(nbs.csr_matmul)(
+        indptr.astype(np.int64, copy=False),
+        indices.astype(np.int64, copy=False),
+        np.ascontiguousarray(data, dtype=np.float64),
+        x,
+        out,
+    )
+    return out

@@ -37,7 +37,13 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from ..topology import connected_components
-from .block_eigs import NotConvergedError, block_eigsh, mass_diagonal, single_threaded_blas
+from .block_eigs import (
+    NotConvergedError,
+    block_eigsh,
+    mass_diagonal,
+    single_threaded_blas,
+    sparse_times_dense,
+)
 from .cholesky import CholeskyFactor, NotPositiveDefiniteError
 
 # Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
@@ -112,7 +118,7 @@ def quality(L: Any, M: Any, evals: np.ndarray, evecs: np.ndarray) -> tuple[float
     diag = mass_diagonal(M) if sp.issparse(M) else None
     with single_threaded_blas():  # as the solvers: threads waiting for a busy core cost 3-8x
         MX = diag[:, None] * evecs if diag is not None else np.asarray(M @ evecs)
-        R = np.asarray(L @ evecs) - MX * evals[None, :]
+        R = sparse_times_dense(L, evecs) - MX * evals[None, :]
         scale = float(abs(L).max()) * np.abs(evecs).max(axis=0)
         res = float((np.abs(R).max(axis=0) / np.maximum(scale, np.finfo(float).tiny)).max())
         G = evecs.T @ MX
