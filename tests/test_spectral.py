@@ -547,3 +547,31 @@ def test_sparse_times_dense_is_scipys_product() -> None:
         assert out.shape == (40, 7) and out.flags.c_contiguous
         tol = 1e-6 if B.dtype == np.float32 else 1e-14  # A rounded to float32
         np.testing.assert_allclose(out, ref, rtol=tol, atol=tol)
+
+
+def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
+    from torchcotan.linalg.cholesky import NotPositiveDefiniteError
+    from torchcotan.linalg.ldl import LDLFactor, ZeroPivotError
+
+    verts, faces = _sphere(2)
+    L = scipy.sparse.csr_matrix(dense(tc.cotan_laplacian(verts, faces)))
+    M = scipy.sparse.csr_matrix(dense(tc.mass_matrix(verts, faces)))
+    w = scipy.linalg.eigh(L.toarray(), M.toarray(), eigvals_only=True)
+    rng = np.random.default_rng(0)
+    A = L + 1e-3 * M  # positive definite
+    B = rng.standard_normal((A.shape[0], 3))
+    F = LDLFactor(A, positive_definite=True)
+    np.testing.assert_allclose(A @ F.solve_numpy(B), B, atol=1e-9)
+    np.testing.assert_allclose(A @ F.solve_numpy(B[:, 0]), B[:, 0], atol=1e-9)
+    assert F.negative_pivots() == 0
+    i = 1 + int(np.argmax(np.diff(w[1:31]) / w[2:31]))  # the widest gap among the first 30
+    tau = 0.5 * (w[i] + w[i + 1])
+    assert LDLFactor(L - tau * M).negative_pivots() == int(np.count_nonzero(w < tau)) == i + 1
+    with pytest.raises(NotPositiveDefiniteError, match="not positive definite"):
+        LDLFactor(L - tau * M, positive_definite=True)
+    swap = scipy.sparse.csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))  # a zero first pivot
+    with pytest.raises(ZeroPivotError):
+        LDLFactor(swap)
+    # count_below falls back to SuperLU, which cannot count this one either: no count, not a
+    # wrong one
+    assert eigsh.count_below(swap, scipy.sparse.identity(2, format="csr"), 0.0) in (None, 1)

@@ -45,6 +45,7 @@ from .block_eigs import (
     sparse_times_dense,
 )
 from .cholesky import CholeskyFactor, NotPositiveDefiniteError
+from .ldl import LDLFactor, ZeroPivotError
 
 # Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
 # 6000 vertices, k = 16, 64, 128): LAPACK's dense eigh wins up to about 500 rows and wherever
@@ -176,13 +177,19 @@ def _generalized_eigsh(
     median = float(np.median(ratio)) if n else 1.0
     for rel in SHIFTS:
         sigma = -rel * median
+        arpack = first == "arpack" and rel == SHIFTS[0]
         try:
-            factor = CholeskyFactor.from_scipy(L - sigma * M)
-        except NotPositiveDefiniteError:
+            # ARPACK solves one right-hand side at a time: QDLDL's cheaper set-up pays there
+            factor: LDLFactor | CholeskyFactor = (
+                LDLFactor(L - sigma * M, positive_definite=True)
+                if arpack
+                else CholeskyFactor.from_scipy(L - sigma * M)
+            )
+        except (NotPositiveDefiniteError, ZeroPivotError):
             notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
             continue
         evals, evecs, method = _shift_invert(
-            L, M, k, sigma, factor.solve_numpy, null, first == "arpack" and rel == SHIFTS[0], notes
+            L, M, k, sigma, factor.solve_numpy, null, arpack, notes
         )
         res, orth = quality(L, M, evals, evecs)
         for _ in range(2):
@@ -289,10 +296,15 @@ def shift_invert_solver(L: Any, M: Any) -> tuple[float, Callable[[np.ndarray], n
 def count_below(L: Any, M: Any, tau: float) -> int | None:
     """The number of eigenvalues of the pencil (L, M) below ``tau`` (M positive definite), by
     Sylvester's law of inertia: the negative pivots of a symmetric factorisation ``P (L - tau M)
-    P^T = L D L^T`` (SuperLU with diagonal pivots only and a symmetric minimum-degree ordering;
-    D is the diagonal of its U). None where that factorisation is not symmetric (a zero pivot
-    made SuperLU pivot off the diagonal) or fails: no count, rather than a wrong one."""
+    P^T = L D L^T``, QDLDL's (``LDLFactor``; 2.0 ms against SuperLU's 3.0 ms on a 1,500-vertex
+    surface), or where it meets a zero pivot SuperLU's with diagonal pivots only and a symmetric
+    minimum-degree ordering (D the diagonal of its U). None where that is not symmetric either (a
+    zero pivot made SuperLU pivot off the diagonal) or fails: no count, rather than a wrong one."""
     A = sp.csc_matrix(L - tau * M)
+    try:
+        return LDLFactor(A).negative_pivots()
+    except ZeroPivotError:
+        pass
     try:
         lu = sla.splu(
             A,

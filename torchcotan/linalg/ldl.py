@@ -1,0 +1,64 @@
+"""A sparse LDL^T factorisation (QDLDL) for the small pencils of the eigensolvers.
+
+QDLDL (the factorisation inside the OSQP solver) factors a symmetric quasi-definite matrix as
+``P A P^T = (I + L) D (I + L)^T`` with an AMD ordering and no pivoting. On the 1,000-5,000-vertex
+surfaces of mesh datasets it is much cheaper to set up than CHOLMOD (a 1,500-vertex cotan
+Laplacian: 1.75 ms against 4.5 ms, one right-hand side solved in the same 27 us), and D's signs
+give the inertia of an indefinite ``L - tau M`` (Sylvester's law), which the eigensolvers use
+to count eigenvalues. Its solves take one right-hand side at a time, so CHOLMOD
+(``CholeskyFactor``) stays the solver of the block eigensolver and of larger meshes.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .cholesky import NotPositiveDefiniteError
+
+
+class LDLFactor:
+    """``A = P^T (I + L) D (I + L)^T P`` of a symmetric scipy sparse matrix A (float64).
+
+    Raises:
+        NotPositiveDefiniteError: with ``positive_definite=True``, where a pivot of D is not
+            positive (A is not positive definite).
+        ZeroPivotError: where the factorisation meets a zero pivot (A is singular, or not
+            quasi-definite in QDLDL's ordering).
+    """
+
+    def __init__(self, A: Any, positive_definite: bool = False) -> None:
+        import qdldl
+        import scipy.sparse as sp
+
+        A = sp.csc_matrix(A, dtype=np.float64)
+        self.num_rows = int(A.shape[0])
+        try:
+            self._solver = qdldl.Solver(A)
+        except RuntimeError as err:  # "Input matrix is not quasi-definite"
+            raise ZeroPivotError(f"LDL^T factorisation failed: {err}") from None
+        self.pivots: np.ndarray = np.asarray(self._solver.factors()[1])
+        if positive_definite and not bool((self.pivots > 0).all()):
+            raise NotPositiveDefiniteError(
+                f"the matrix ({self.num_rows} x {self.num_rows}) is not positive definite: "
+                f"{int((self.pivots <= 0).sum())} pivots of its LDL^T are not positive"
+            )
+
+    def negative_pivots(self) -> int:
+        """The number of negative entries of D: A's number of negative eigenvalues."""
+        return int(np.count_nonzero(self.pivots < 0))
+
+    def solve_numpy(self, b: np.ndarray) -> np.ndarray:
+        """A^{-1} b for b (n,) or (n, r) (one QDLDL solve per column), float64."""
+        b = np.asarray(b, dtype=np.float64)
+        if b.ndim == 1:
+            return np.asarray(self._solver.solve(b))
+        out = np.empty(b.shape)
+        for j in range(b.shape[1]):
+            out[:, j] = self._solver.solve(np.ascontiguousarray(b[:, j]))
+        return out
+
+
+class ZeroPivotError(ValueError):
+    """QDLDL met a zero pivot: the matrix is singular or not quasi-definite in its ordering."""
