@@ -448,8 +448,8 @@ def test_tets_and_several_components_keep_the_block_solver() -> None:
     assert eigsh.choose_method(3000, 16, 7.0, components=2) == "block"
     assert eigsh.choose_method(3000, 16, 7.0) == "arpack"
     assert eigsh.choose_method(20_000, eigsh.ARPACK_MAX_K + 1, 7.0) == "block"
-    assert eigsh.choose_method(1500, 48, 7.0) == "arpack"  # small: k n <= ARPACK_MAX_KN
-    assert eigsh.choose_method(1500, 64, 7.0) == "block"
+    assert eigsh.choose_method(1500, 64, 7.0) == "arpack"  # small: k n <= ARPACK_MAX_KN
+    assert eigsh.choose_method(1500, 80, 7.0) == "block"
     assert eigsh.choose_method(eigsh.ARPACK_MAX_N + 1, 16, 7.0) == "block"
     assert eigsh.choose_method(400, 16, 7.0) == "dense"
     pairs = tc.laplacian_eigs(verts, tets, k=16)

@@ -56,19 +56,21 @@ from .ldl import LDLFactor, ZeroPivotError
 # meshes): it runs only where an inertia count checks it. Tets (about 15 entries per row of L)
 # fill in more: their LDL^T for the check costs as much as ARPACK saves, so they keep the block
 # solver; so do surfaces with several components (ARPACK would find their null space too).
-# ARPACK's crossover with the block solver (block size 4), measured as compute_operators
-# without gradients, one thread, ARPACK with its inertia check against the block solver, in ms
-# (8 SHREC07 meshes of 1,500 vertices; bunnies simplified to 3k, 5k and 20k vertices):
-#   n = 1500: k = 16: 15-17 against 17-19, k = 32: 19-24 / 23-27, k = 48: 26-32 / 31-34,
-#             k = 64: 35-46 / 37-43 (a wash), k = 96: 66-89 / 54-61;
-#   n = 3000: k = 16: 33 / 34, k = 32: 45 / 45, k = 48: 69 / 58;
-#   n = 5000: k = 16: 58 / 58, k = 24: 66 / 64, k = 32: 85 / 76;
-#   n = 20k:  k = 16: 280 / 223, k = 32: 413 / 294.
-# So ARPACK up to k = 16, or further while k n <= 80k, on surfaces of at most 5,000 vertices.
+# ARPACK's crossover with the block solver (block size 4, CHOLMOD), ARPACK with QDLDL's factor
+# and its inertia check, measured as compute_operators without gradients, one thread, in ms
+# (3 SHREC07 meshes of 1,500 vertices; bunnies simplified to 3k, 5k and 10k vertices):
+#   n = 1500: k = 16: 12-14 against 17-19, k = 48: 25-31 / 33-37, k = 64: 36-44 / 44-45,
+#             k = 80: 52-71 / 52-62, k = 96: 71-104 / 62-71;
+#   n = 3000: k = 16: 26 / 36, k = 32: 39 / 48, k = 48: 66 / 60;
+#   n = 5000: k = 24: 52 / 67, k = 32: 70 / 79, k = 48: 126 / 96;
+#   n = 10k:  k = 16: 95 / 112, k = 24: 126 / 127, k = 32: 170 / 149.
+# (With CHOLMOD's factor for ARPACK too, the block solver won from k = 16 at 20k vertices:
+# 223 against 280.) So ARPACK up to k = 24, or further while k n <= 100k, on connected surfaces
+# of at most 10,000 vertices.
 DENSE_LIMIT = 500
-ARPACK_MAX_K = 16
-ARPACK_MAX_KN = 80_000
-ARPACK_MAX_N = 5_000
+ARPACK_MAX_K = 24
+ARPACK_MAX_KN = 100_000
+ARPACK_MAX_N = 10_000
 ARPACK_MAX_ROW = 10.0  # mean entries per row of L (diagonal included)
 INERTIA_MARGIN = 1e-4  # tau = lambda_k (1 + margin): the window where a near-multiple counts
 SMALL_BASIS_LIMIT = 20_000
