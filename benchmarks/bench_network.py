@@ -212,11 +212,14 @@ def main() -> None:
     sphere = trimesh.creation.uv_sphere(count=[100, 100])
     big_v = torch.tensor(sphere.vertices) * torch.tensor([1.0, 0.7, 1.3], dtype=torch.float64)
     big_f = torch.from_numpy(sphere.faces.astype(np.int64))
-    t0 = time.perf_counter()
-    tc.compute_operators(big_v, big_f, k=K)
+    calls = []
+    for _ in range(2):  # the first call also pays for memory the process never had before
+        t0 = time.perf_counter()
+        tc.compute_operators(big_v, big_f, k=K)
+        calls.append(time.perf_counter() - t0)
     print(
         f"  torchcotan at {big_v.shape[0]} vertices                                  "
-        f"{time.perf_counter() - t0:7.3f} s"
+        f"{calls[0]:7.3f} s   (again: {calls[1]:.3f} s)"
     )
 
     torch.manual_seed(0)

@@ -110,10 +110,11 @@ def laplacian_eigs(
 ) -> Eigenpairs:
     """The k smallest eigenpairs of the generalized problem ``L phi = lambda M phi``.
 
-    Shift-invert around a small negative shift with one sparse Cholesky factorisation: a block
-    Krylov-Schur solver (8 right-hand sides per solve, BLAS-3 orthogonalisation, the components'
-    indicators given as the null space), ARPACK as its fallback; a dense solver for small meshes
-    or k close to V (``torchcotan.linalg.eigsh``). Disconnected meshes give one zero eigenvalue
+    Shift-invert around a small negative shift with one sparse factorisation: ARPACK checked by
+    an inertia count for few pairs of small connected surfaces, else a block Krylov-Schur solver
+    (4 right-hand sides per solve, every copy of a multiple eigenvalue found, BLAS-3
+    orthogonalisation, the components' indicators given as the null space) with ARPACK as its
+    fallback; a dense solver for small meshes or k close to V (``torchcotan.linalg.eigsh``). Disconnected meshes give one zero eigenvalue
     per component; vertices with zero mass (unreferenced) are left out and get zero in every
     eigenvector.
 
