@@ -291,3 +291,30 @@ def test_float32_spectral_diffusion_makes_no_denormals() -> None:
     torch.testing.assert_close(y.double(), ref, rtol=1e-4, atol=1e-5 * float(ref.abs().max()))
     hks = tc.heat_kernel_signature(ops32.evals, ops32.evecs, t)
     assert _denormals(hks) == 0
+
+
+def test_no_leak_report_when_a_solve_graph_is_alive_at_exit() -> None:
+    # factorisations held by live autograd graphs at exit: their cholespy solvers are released
+    # before nanobind's leak check (it printed "nanobind: leaked 3 instances!" here)
+    import subprocess
+    import sys
+
+    script = """
+import torch, trimesh, numpy as np
+import torchcotan as tc
+s = trimesh.creation.icosphere(2)
+v = torch.tensor(s.vertices, requires_grad=True)
+f = torch.from_numpy(s.faces.astype(np.int64))
+ops = tc.compute_operators(v.detach(), f, k=8)
+x = torch.randn(v.shape[0], 4, dtype=torch.float64, requires_grad=True)
+t = torch.full((4,), 1e-2, dtype=torch.float64, requires_grad=True)
+y = tc.functional.diffusion.implicit_diffusion(x, t, ops)
+z = tc.solve_shifted(v, f, torch.randn(v.shape[0], 2, dtype=torch.float64), 0.1)
+print("alive")
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr
+    assert "alive" in out.stdout
+    assert "leaked" not in out.stderr and "leaked" not in out.stdout

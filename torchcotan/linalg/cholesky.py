@@ -9,6 +9,8 @@ without any dense matrix.
 
 from __future__ import annotations
 
+import atexit
+import weakref
 from typing import Any
 
 import numpy as np
@@ -21,6 +23,18 @@ from .pattern import SparsityPattern
 
 class NotPositiveDefiniteError(ValueError):
     """The matrix given to ``CholeskyFactor`` is not (numerically) positive definite."""
+
+
+_LIVE: weakref.WeakSet[CholeskyFactor] = weakref.WeakSet()
+
+
+@atexit.register
+def _release_solvers() -> None:
+    """Drop the cholespy solvers of the factors still alive at exit (held, for instance, by an
+    autograd graph of an implicit solve): freed before nanobind's leak check at interpreter
+    shutdown, which otherwise reports them as leaked instances."""
+    for factor in list(_LIVE):
+        factor._solver = None
 
 
 class CholeskyFactor:
@@ -64,6 +78,7 @@ class CholeskyFactor:
                 f"the matrix ({self.num_rows} x {self.num_rows}) is not positive definite: "
                 f"sparse Cholesky failed ({err})"
             ) from None
+        _LIVE.add(self)
 
     @staticmethod
     def on_pattern(pattern: SparsityPattern, values: Tensor) -> CholeskyFactor:
