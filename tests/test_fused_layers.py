@@ -49,7 +49,7 @@ def test_dropout_keep_entries_are_independent() -> None:
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("n", [1, 63, 64, 65, 1000])
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 1000, 70_001])  # the last: the parallel kernel
 def test_relu_dropout_kernels_agree_with_the_torch_ops(dtype: torch.dtype, n: int) -> None:
     # the numba kernel (one pass) and the torch backend's ops: the same entries, NaN and
     # infinities as clamp_min_(0).mul_(mask) leave them; and the mask is dropout_keep's
@@ -61,10 +61,17 @@ def test_relu_dropout_kernels_agree_with_the_torch_ops(dtype: torch.dtype, n: in
     h[::7] = float("nan")
     h[1::11] = float("inf")
     h[2::13] = float("-inf")
+    h[3::17] = -0.0
     words = random_words(n, h.device)
-    a = numba_kernels.relu_dropout_bits_(h.clone(), words)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        a = numba_kernels.relu_dropout_bits_(h.clone(), words)
+    finally:
+        torch.set_num_threads(threads)
     b = torch_kernels.relu_dropout_bits_(h.clone(), words)
     assert torch.equal(a.isnan(), b.isnan()) and torch.equal(a.nan_to_num(), b.nan_to_num())
+    assert torch.equal(a.signbit(), b.signbit())  # -0.0 stays -0.0
     assert bool((a.nan_to_num() >= 0).all())
     torch.manual_seed(4)
     fused = relu_dropout_(h.clone().view(-1, 1), 0.5)
@@ -261,3 +268,17 @@ def test_network_with_gradient_features_trains_under_cpu_autocast(method: str) -
         )
         grads = torch.autograd.grad(out.float().square().sum(), list(net.parameters()))
         assert all(bool(g.isfinite().all()) for g in grads)
+
+
+def test_relu_dropout_takes_the_torch_ops_where_a_forced_backend_cannot() -> None:
+    # use_backend("numba") with a bfloat16 h: the fused MLP's ReLU-dropout falls back to the
+    # torch ops (it raised "the numba backend takes CPU float32/float64 tensors")
+    from torchcotan.nn._mlp import relu_dropout_
+
+    h = torch.randn(40, 8, generator=_gen(7)).to(torch.bfloat16)
+    torch.manual_seed(2)
+    with tc.use_backend("numba"):
+        got = relu_dropout_(h.clone(), 0.5)
+    torch.manual_seed(2)
+    want = h.clone().clamp_min_(0.0).mul_(dropout_keep(h, 0.5))
+    assert torch.equal(got, want)

@@ -281,18 +281,30 @@ def test_block_solver_when_the_krylov_space_is_exhausted() -> None:
     expected = np.r_[np.zeros(30), np.ones(6)] / 0.5
     indicators = np.kron(np.eye(30), np.ones((3, 1)))
     for null in (None, indicators):
+        # a block of 8 given (the default, 4, solves again to certify the 30 copies it found,
+        # and without the null space there is no room for a block of more than 30)
         evals, evecs = _block_solve(
-            L, scipy.sparse.diags(masses).tocsr(), k, max_basis=n - 8, nullspace=null
+            L, scipy.sparse.diags(masses).tocsr(), k, max_basis=n - 8, nullspace=null, block_size=8
         )
         np.testing.assert_allclose(evals, expected, atol=1e-10)
         np.testing.assert_allclose(evecs.T @ (masses[:, None] * evecs), np.eye(k), atol=1e-12)
         res = np.abs(L @ evecs - masses[:, None] * evecs * evals).max()
         # found, the null space's theta = -1 / sigma = 1e8 limits the others' residuals
         assert res < (1e-13 if null is not None else 1e-6)
+    # the default block: with the null space given, the 6 copies of 1 are solved again with a
+    # block of 12; without it, the 30 zeros cannot be certified, which is said, not hidden
+    evals, _ = _block_solve(
+        L, scipy.sparse.diags(masses).tocsr(), k, max_basis=n - 8, nullspace=indicators
+    )
+    np.testing.assert_allclose(evals, expected, atol=1e-10)
+    with pytest.raises(NotConvergedError, match="found 30 times with block size 4"):
+        _block_solve(L, scipy.sparse.diags(masses).tocsr(), k, max_basis=n - 8)
     # M given as the vector of its diagonal: the same problem
     sigma = -1e-8 * float(np.median(L.diagonal() / masses))
     lu = scipy.sparse.linalg.splu((L - sigma * scipy.sparse.diags(masses)).tocsc())
-    e2, _ = block_eigsh(L, masses, k, sigma, lu.solve, max_basis=n - 8, nullspace=indicators)
+    e2, _ = block_eigsh(
+        L, masses, k, sigma, lu.solve, max_basis=n - 8, nullspace=indicators, block_size=8
+    )
     np.testing.assert_allclose(e2, expected, atol=1e-12)
 
 
@@ -519,7 +531,8 @@ def test_largest_multiplicity() -> None:
     assert largest_multiplicity(np.array([3.0])) == 1
     assert largest_multiplicity(np.array([0.0, 1e-17, 2.0, 2.0 + 1e-12, 2.0 + 2e-12, 5.0])) == 3
     assert largest_multiplicity(np.array([1.0, 1.0 + 1e-6, 1.0 + 2e-6])) == 1  # near, distinct
-    assert largest_multiplicity(np.array([0.0, 1e-20, 3e-20, 1.0])) == 3  # zeros: absolute floor
+    # zeros: an absolute floor (their noise, of either sign, is about 1e-15 of the largest)
+    assert largest_multiplicity(np.array([-2e-15, 1e-16, 3e-15, 1.0])) == 3
 
 
 def test_block_solver_multiplicity_confirmed_by_inertia() -> None:
@@ -575,3 +588,45 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     # count_below falls back to SuperLU, which cannot count this one either: no count, not a
     # wrong one
     assert eigsh.count_below(swap, scipy.sparse.identity(2, format="csr"), 0.0) in (None, 1)
+
+
+def test_block_failure_on_a_symmetric_mesh_falls_back_to_checked_arpack_or_dense(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # the block solver out of budget on the icosphere (5-fold eigenvalues): ARPACK's result is
+    # checked by inertia there too, and a dense solve replaces it where copies are missing
+    monkeypatch.setattr(eigsh, "BLOCK_MAX_SOLVES", 12)
+    verts, faces = _sphere(4)
+    k = eigsh.ARPACK_MAX_KN // verts.shape[0] + 1  # the block solver's first
+    assert eigsh.choose_method(verts.shape[0], k) == "block"
+    pairs = tc.laplacian_eigs(verts, faces, k=k)
+    assert pairs.info.method in ("arpack", "dense")
+    assert any(note.startswith("block solver:") for note in pairs.info.notes)
+    L = dense(tc.cotan_laplacian(verts, faces))
+    M = dense(tc.mass_matrix(verts, faces))
+    ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, k - 1))
+    np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-9, atol=1e-9 * ref[-1])
+
+
+def test_a_vertex_without_edges_but_with_a_diagonal_is_not_null() -> None:
+    # the robust Laplacian gives an isolated vertex L_ii = 1: a component of L's graph whose
+    # indicator L does not map to zero (it raised "nullspace: L @ nullspace is not zero")
+    verts, faces = _sphere(3)
+    L = scipy.sparse.csr_matrix(dense(tc.cotan_laplacian(verts, faces)))
+    m = dense(tc.mass_matrix(verts, faces)).sum(1)
+    L2 = scipy.sparse.block_diag([L, scipy.sparse.csr_matrix([[1.0]])], format="csr")
+    M2 = scipy.sparse.diags(np.r_[m, m.mean()]).tocsr()
+    ref = scipy.linalg.eigh(L2.toarray(), M2.toarray(), eigvals_only=True)
+    for k in (8, 40):
+        evals, _, _ = eigsh.generalized_eigsh(L2, M2, k)
+        np.testing.assert_allclose(evals, ref[:k], rtol=1e-9, atol=1e-9 * ref[k - 1])
+        assert evals[0] == 0.0 and evals[1] > 1.0
+
+
+def test_block_solver_refuses_a_dependent_null_space() -> None:
+    n = 60  # a path graph: one component, given three times
+    main = np.r_[1.0, 2.0 * np.ones(n - 2), 1.0]
+    L = scipy.sparse.diags([-np.ones(n - 1), main, -np.ones(n - 1)], [-1, 0, 1]).tocsr()
+    M = scipy.sparse.identity(n, format="csr")
+    with pytest.raises(ValueError, match="columns are linearly dependent"):
+        _block_solve(L, M, 6, nullspace=np.ones((n, 3)))

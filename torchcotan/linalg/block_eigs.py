@@ -487,8 +487,10 @@ def block_eigsh(
             b times or more (an exact multiplicity, such as a symmetric mesh's, that may have
             more copies than the block could find), ``check`` decides, and where it does not
             accept them the problem is solved again with a block of twice that multiplicity,
-            at least ``SAFE_BLOCK``, until no eigenvalue fills its block (or the basis cannot
-            hold a larger one): every copy of a multiple eigenvalue is found for certain.
+            at least ``SAFE_BLOCK`` (or the widest of more than the multiplicity that the basis
+            can hold), until no eigenvalue fills its block: every copy of a multiple eigenvalue
+            is found for certain, or ``NotConvergedError`` says that no block wide enough could
+            run.
         max_basis: the most basis vectors kept before a thick restart (default 4 k + 96, at
             most n / 2: a basis nearly as large as the space, where eigenvectors can be missed
             for good at a restart, is left to other methods; and at most what fits in 2 GiB
@@ -514,7 +516,8 @@ def block_eigsh(
 
     Raises:
         NotConvergedError: not converged within ``max_solves``, or k too large for the basis
-            (which must hold ``k + 2 block_size`` vectors).
+            (which must hold ``k + 2 block_size`` vectors), or (default block size) an
+            eigenvalue that filled its block could not be solved again with a wider one.
     """
     with single_threaded_blas():
         if block_size is not None:
@@ -536,17 +539,19 @@ def block_eigsh(
                     notes.append(f"block: an eigenvalue found {copies} times, checked")
                 return evals, evecs
             wider = max(SAFE_BLOCK, 2 * copies)
-            try:
-                evals, evecs = _block_eigsh(
-                    L, M, k, sigma, solve, wider, max_basis, tol, max_solves, seed, nullspace
-                )
-            except NotConvergedError as err:  # e.g. no room for the wider block: keep these
-                if notes is not None:
-                    notes.append(
-                        f"block: an eigenvalue found {copies} times with block size {b}; "
-                        f"block size {wider} failed ({err})"
+            while True:  # the widest block up to twice the copies that the basis can hold
+                try:
+                    evals, evecs = _block_eigsh(
+                        L, M, k, sigma, solve, wider, max_basis, tol, max_solves, seed, nullspace
                     )
-                return evals, evecs
+                    break
+                except NotConvergedError as err:
+                    if wider <= copies + 1:
+                        raise NotConvergedError(
+                            f"an eigenvalue found {copies} times with block size {b} may have "
+                            f"more copies, and no block of more than {copies} could run ({err})"
+                        ) from None
+                    wider = max(copies + 1, (wider + copies) // 2)
             if notes is not None:
                 notes.append(
                     f"block: an eigenvalue found {copies} times with block size {b}: "
@@ -557,11 +562,14 @@ def block_eigsh(
 
 def largest_multiplicity(evals: np.ndarray, rtol: float = 1e-8) -> int:
     """The length of the longest run of equal values in the ascending ``evals`` (neighbours
-    within ``rtol`` of their size, or of ``rtol`` times the largest size near zero); 0 for none."""
+    within ``rtol`` of their size, or within 1e-10 of the largest size near zero); 0 for none."""
     if evals.size == 0:
         return 0
     size = np.abs(evals)
-    tol = rtol * np.maximum(np.maximum(size[1:], size[:-1]), rtol * float(size.max()))
+    # near zero, an absolute floor: a zero eigenvalue's copies come out as noise of 1e-15 times
+    # the largest, of either sign
+    floor = 1e-10 * float(size.max())
+    tol = np.maximum(rtol * np.maximum(size[1:], size[:-1]), floor)
     best = run = 1
     for equal in np.diff(evals) <= tol:
         run = run + 1 if equal else 1
@@ -660,7 +668,9 @@ def sparse_times_dense(A: Any, X: np.ndarray) -> np.ndarray:
     """``A @ X`` for a sparse A (n, n') and a dense X (n', r), C-ordered: the numba backend's
     serial CSR kernel where A is a float64 CSR matrix, scipy's product otherwise. About 1.6x
     faster than scipy's for many columns (20k rows, 128 columns: 5 ms against 8 ms)."""
-    if sp.issparse(A) and A.format == "csr" and A.dtype == np.float64 and X.ndim == 2:
+    real = X.dtype.kind == "f" or X.dtype.kind in "iu"
+    fits = X.ndim == 2 and X.shape[0] == A.shape[1]
+    if sp.issparse(A) and A.format == "csr" and A.dtype == np.float64 and real and fits:
         from ..kernels.numba_cpu import csr_dense_product
 
         return csr_dense_product(A.indptr, A.indices, A.data, X)
@@ -693,4 +703,9 @@ def _null_basis(
     if scale is not None:
         Z = Z * scale[:, None]
     Q, _, _ = _svqb(np.asfortranarray(Z), mass.norms(Z), mass)
+    if Q.shape[1] < Z.shape[1]:
+        raise ValueError(
+            f"nullspace: its {Z.shape[1]} columns are linearly dependent (give linearly "
+            "independent null vectors, e.g. one indicator per component)"
+        )
     return Q

@@ -3,8 +3,8 @@
 ``L`` symmetric positive semidefinite (a Laplacian: its rows sum to zero), ``M`` symmetric
 positive definite on the rows kept (a lumped or consistent mass). Small problems, or k close to
 their size, are solved densely (LAPACK). Otherwise ``L - sigma M``, with a small negative sigma,
-is factored once (sparse Cholesky) and one of two shift-invert solvers runs on
-``(L - sigma M)^{-1} M`` with that factor:
+is factored (QDLDL's LDL^T for ARPACK, CHOLMOD's Cholesky for the block solver) and one of two
+shift-invert solvers runs on ``(L - sigma M)^{-1} M`` with that factor:
 
 - few pairs (k <= ``ARPACK_MAX_K``, or k n <= ``ARPACK_MAX_KN``) of a small (n <=
   ``ARPACK_MAX_N``), sparse pencil (at most ``ARPACK_MAX_ROW`` entries per row of L: surfaces
@@ -91,7 +91,8 @@ class SolveInfo(NamedTuple):
         shift: the sigma of ``L - sigma M`` that was factored (0 for "dense").
         residual: ``max_k max_i |L phi_k - lambda_k M phi_k|_i / (max |L| max_i |phi_k|)``.
         orthogonality: ``max |Phi^T M Phi - I|``.
-        notes: what was tried and failed on the way (empty on the first try).
+        notes: what was tried and failed on the way, and the checks of multiple eigenvalues
+            (empty where the first try needed neither).
     """
 
     method: str
@@ -153,12 +154,14 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
             ``L_ii / M_ii`` (the needles).
     """
     ind = component_indicators(L, k)  # the solvers' known null space, and the snap's
-    evals, evecs, info = _generalized_eigsh(L, M, k, ind)
     if ind.shape[1] and L.shape[0]:
         # only indicators in the null space count (a vertex without edges but with L_ii > 0,
         # as the robust Laplacian gives one, is a component that is not)
         size = float(abs(L).sum(axis=0).max())
-        c = int(np.count_nonzero(np.abs(np.asarray(L @ ind)).max(axis=0) <= 1e-10 * size))
+        ind = ind[:, np.abs(np.asarray(L @ ind)).max(axis=0) <= 1e-10 * size]
+    evals, evecs, info = _generalized_eigsh(L, M, k, ind)
+    c = ind.shape[1]
+    if c:
         ratio = L.diagonal() / np.maximum(M.diagonal(), np.finfo(float).tiny)
         scale = float(np.median(ratio[ratio > 0])) if (ratio > 0).any() else 1.0
         noise = np.abs(evals[:c]) <= 1e-9 * scale
@@ -251,6 +254,8 @@ def _shift_invert(
                 return evals[:k], evecs[:, :k], "arpack"
             why = "no symmetric LDL^T" if below is None else f"{below} below it, {found} found"
             notes.append(f"arpack: inertia check at tau = {tau:.6g} failed ({why}): block solver")
+        # the block solver's multi-column solves want CHOLMOD's factor, not QDLDL's
+        solve = CholeskyFactor.from_scipy(L - sigma * M).solve_numpy
     basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
         evals, evecs = block_eigsh(
@@ -266,9 +271,19 @@ def _shift_invert(
             check=lambda evals: all_found_below_last(L, M, evals),
         )
         return evals, evecs, "block"
-    except NotConvergedError:
-        evals, evecs = arpack_eigsh(L, M, k, sigma, solve)
-        return evals, evecs, "arpack"
+    except NotConvergedError as err:
+        notes.append(f"block solver: {err}: arpack")
+    evals, evecs = arpack_eigsh(L, M, k + 1 if k + 1 < n else k, sigma, solve)
+    if evals.shape[0] > k:  # checked as above, where there is room for its gap
+        tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
+        below = count_below(L, M, tau)
+        if below is None or below != int(np.count_nonzero(evals < tau)):
+            if n <= DENSE_FALLBACK_LIMIT:
+                notes.append(f"arpack: inertia check at tau = {tau:.6g} failed: dense solve")
+                evals, evecs, _ = _dense(L, M, k, notes)
+                return evals, evecs, "dense"
+            notes.append(f"arpack: inertia check at tau = {tau:.6g} failed (result kept)")
+    return evals[:k], evecs[:, :k], "arpack"
 
 
 def _refine(

@@ -39,6 +39,8 @@ class LDLFactor:
         except RuntimeError as err:  # "Input matrix is not quasi-definite"
             raise ZeroPivotError(f"LDL^T factorisation failed: {err}") from None
         self.pivots: np.ndarray = np.asarray(self._solver.factors()[1])
+        if not bool(np.isfinite(self.pivots).all()):  # overflow: no inertia to read
+            raise ZeroPivotError("LDL^T factorisation failed: a pivot is not finite")
         if positive_definite and not bool((self.pivots > 0).all()):
             raise NotPositiveDefiniteError(
                 f"the matrix ({self.num_rows} x {self.num_rows}) is not positive definite: "
