@@ -119,6 +119,8 @@ class CholeskyFactor:
         b = np.ascontiguousarray(b, dtype=self._np_dtype)
         x = np.empty_like(b)
         if b.size:
+            if self._solver is None:
+                raise RuntimeError("the factorisation was released at interpreter exit")
             self._solver.solve(b, x)
         return x
 
