@@ -580,8 +580,11 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     i = 1 + int(np.argmax(np.diff(w[1:31]) / w[2:31]))  # the widest gap among the first 30
     tau = 0.5 * (w[i] + w[i + 1])
     assert LDLFactor(L - tau * M).negative_pivots() == int(np.count_nonzero(w < tau)) == i + 1
-    with pytest.raises(NotPositiveDefiniteError, match="not positive definite"):
+    with pytest.raises(NotPositiveDefiniteError, match="not numerically positive definite"):
         LDLFactor(L - tau * M, positive_definite=True)
+    # a pivot at the rounding level: singular (L's null space at tau = 0), no inertia to read
+    with pytest.raises(ZeroPivotError):
+        LDLFactor(L)
     swap = scipy.sparse.csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))  # a zero first pivot
     with pytest.raises(ZeroPivotError):
         LDLFactor(swap)

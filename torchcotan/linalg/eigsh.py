@@ -255,7 +255,10 @@ def _shift_invert(
             why = "no symmetric LDL^T" if below is None else f"{below} below it, {found} found"
             notes.append(f"arpack: inertia check at tau = {tau:.6g} failed ({why}): block solver")
         # the block solver's multi-column solves want CHOLMOD's factor, not QDLDL's
-        solve = CholeskyFactor.from_scipy(L - sigma * M).solve_numpy
+        try:
+            solve = CholeskyFactor.from_scipy(L - sigma * M).solve_numpy
+        except NotPositiveDefiniteError:  # rounding, in another order, found a pivot <= 0
+            notes.append("CHOLMOD: L - sigma M not positive definite; QDLDL's factor kept")
     basis = 2 * k + 32 if n <= SMALL_BASIS_LIMIT else None
     try:
         evals, evecs = block_eigsh(

@@ -17,6 +17,13 @@ import numpy as np
 
 from .cholesky import NotPositiveDefiniteError
 
+PIVOT_TOL = 1e-12
+"""A pivot d_i at or below this fraction of its row's diagonal entry is rounding: the matrix is
+numerically singular there. Measured on ``L - sigma M`` (sigma = -1e-8 times the median
+``L_ii / M_ii``): the smallest ratio is 3e-5 to 4e-5 on spot, the bunny and an icosphere, and
+3e-16 on the bunny with needles (a fifth of its faces collapsed to 1e-14), which CHOLMOD finds
+not positive definite in its order and whose eigenpairs from QDLDL's factor were garbage."""
+
 
 class LDLFactor:
     """``A = P^T (I + L) D (I + L)^T P`` of a symmetric scipy sparse matrix A (float64).
@@ -24,7 +31,8 @@ class LDLFactor:
     Raises:
         NotPositiveDefiniteError: with ``positive_definite=True``, where a pivot of D is not
             positive (A is not positive definite).
-        ZeroPivotError: where the factorisation meets a zero pivot (A is singular, or not
+        ZeroPivotError: where the factorisation meets a zero pivot, or one at or below
+            ``PIVOT_TOL`` of its diagonal entry (A is numerically singular, or not
             quasi-definite in QDLDL's ordering).
     """
 
@@ -38,14 +46,20 @@ class LDLFactor:
             self._solver = qdldl.Solver(A)
         except RuntimeError as err:  # "Input matrix is not quasi-definite"
             raise ZeroPivotError(f"LDL^T factorisation failed: {err}") from None
-        self.pivots: np.ndarray = np.asarray(self._solver.factors()[1])
+        _, self.pivots, order = self._solver.factors()
+        self.pivots = np.asarray(self.pivots)
         if not bool(np.isfinite(self.pivots).all()):  # overflow: no inertia to read
             raise ZeroPivotError("LDL^T factorisation failed: a pivot is not finite")
-        if positive_definite and not bool((self.pivots > 0).all()):
+        diag = np.abs(A.diagonal())[np.asarray(order)]
+        tiny = np.abs(self.pivots) <= PIVOT_TOL * np.maximum(diag, np.finfo(float).tiny)
+        if positive_definite and not bool((self.pivots > 0).all() and not tiny.any()):
             raise NotPositiveDefiniteError(
-                f"the matrix ({self.num_rows} x {self.num_rows}) is not positive definite: "
-                f"{int((self.pivots <= 0).sum())} pivots of its LDL^T are not positive"
+                f"the matrix ({self.num_rows} x {self.num_rows}) is not numerically positive "
+                f"definite: {int(((self.pivots <= 0) | tiny).sum())} pivots of its LDL^T are not "
+                f"above {PIVOT_TOL:g} of their diagonal entries"
             )
+        if tiny.any():  # numerically singular: its inertia is rounding
+            raise ZeroPivotError("LDL^T factorisation met a pivot at the rounding level")
 
     def negative_pivots(self) -> int:
         """The number of negative entries of D: A's number of negative eigenvalues."""
