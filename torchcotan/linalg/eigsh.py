@@ -22,8 +22,10 @@ shift-invert solvers runs on ``(L - sigma M)^{-1} M`` with that factor:
   multiplicity, which could have more copies than a block of 4 finds), the inertia count
   checks that no copy is missing below the k-th eigenvalue, and where it cannot confirm that
   the solver runs again with a block of twice that multiplicity (at least 8): every copy is
-  found. Where it cannot run (k above about n / 2, too many for its basis) or does not
-  converge within its budget of solves, ARPACK computes the pairs instead.
+  found. Where it cannot run (k above about n / 2, too many for its basis, or no block wide
+  enough for a multiplicity) or does not converge within its budget of solves, ARPACK computes
+  the pairs instead, checked by the same inertia count, and where that fails a dense solve
+  (up to ``DENSE_FALLBACK_LIMIT`` rows).
 """
 
 from __future__ import annotations
