@@ -7,8 +7,10 @@ import os
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+import trimesh
 from conftest import load
 from test_robust import CORRUPTIONS, _corrupt
 
@@ -93,3 +95,25 @@ def test_every_shrec07_mesh_as_given() -> None:
         for path in files:
             verts, faces = load_mesh(path)
             _check(verts, faces, 8)
+
+
+def test_needles_raise_the_named_error_where_even_the_dense_solve_fails() -> None:
+    # the needle mesh with the default dense fallback: LAPACK's answer was rounding too (every
+    # eigenvalue 6e16, residual 9e-5) and came back as the result
+    verts, faces = load("bunny.off")
+    verts = verts.clone()
+    pick = faces[::5]
+    verts[pick[:, 0]] = verts[pick[:, 1]] + 1e-14 * (verts[pick[:, 0]] - verts[pick[:, 1]])
+    with pytest.raises(NotPositiveDefiniteError, match=r"dense solve fails .*around vertices"):
+        tc.laplacian_eigs(verts, faces, k=24)
+
+
+def test_isolated_vertices_numbered_first_do_not_hide_the_null_space() -> None:
+    # 20 unreferenced vertices before an icosphere, robust operators (L_ii = 1 there): the
+    # sphere's constant vector must still be given as the null space and snapped to 0
+    s = trimesh.creation.icosphere(3)
+    extra = torch.rand(20, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    verts = torch.cat([extra + 5.0, torch.tensor(s.vertices)])
+    faces = torch.from_numpy(s.faces.astype(np.int64)) + 20
+    ops = tc.compute_operators(verts, faces, k=16, robust=True)
+    assert float(ops.evals[0]) == 0.0 and float(ops.evals[1]) > 1.0

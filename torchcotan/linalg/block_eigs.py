@@ -487,8 +487,8 @@ def block_eigsh(
             b times or more (an exact multiplicity, such as a symmetric mesh's, that may have
             more copies than the block could find), ``check`` decides, and where it does not
             accept them the problem is solved again with a block of twice that multiplicity,
-            at least ``SAFE_BLOCK`` (or the widest of more than the multiplicity that the basis
-            can hold), until no eigenvalue fills its block: every copy of a multiple eigenvalue
+            at least ``SAFE_BLOCK`` (or a narrower one, of more than the multiplicity, that the
+            basis can hold), until no eigenvalue fills its block: every copy of a multiple eigenvalue
             is found for certain, or ``NotConvergedError`` says that no block wide enough could
             run.
         max_basis: the most basis vectors kept before a thick restart (default 4 k + 96, at
@@ -539,7 +539,7 @@ def block_eigsh(
                     notes.append(f"block: an eigenvalue found {copies} times, checked")
                 return evals, evecs
             wider = max(SAFE_BLOCK, 2 * copies)
-            while True:  # the widest block up to twice the copies that the basis can hold
+            while True:  # twice the copies, or halfway towards copies + 1 until one fits
                 try:
                     evals, evecs = _block_eigsh(
                         L, M, k, sigma, solve, wider, max_basis, tol, max_solves, seed, nullspace

@@ -90,7 +90,8 @@ class SolveInfo(NamedTuple):
     Attributes:
         method: "dense", "block" (block Krylov-Schur), "arpack" (its fallback), with
             "+refined" when one more shift-invert step and a Rayleigh-Ritz were needed.
-        shift: the sigma of ``L - sigma M`` that was factored (0 for "dense").
+        shift: the sigma of ``L - sigma M`` that was factored (0 for "dense" alone; a dense
+            fallback keeps the shift it fell back from).
         residual: ``max_k max_i |L phi_k - lambda_k M phi_k|_i / (max |L| max_i |phi_k|)``.
         orthogonality: ``max |Phi^T M Phi - I|``.
         notes: what was tried and failed on the way, and the checks of multiple eigenvalues
@@ -208,15 +209,37 @@ def _generalized_eigsh(
             res, orth = quality(L, M, evals, evecs)
         if not (res <= TOLERANCE and orth <= TOLERANCE) and n <= DENSE_FALLBACK_LIMIT:
             notes.append(f"{method}: residual {res:.2g} after refinement: dense solve")
-            return _dense(L, M, k, notes)
+            return _checked_dense(
+                L, M, k, notes, ratio, median, "no shift gave eigenpairs that pass"
+            )
         return evals, evecs, SolveInfo(method, sigma, res, orth, tuple(notes))
     if n <= DENSE_FALLBACK_LIMIT:
         notes.append("no shift factored: dense solve")
-        return _dense(L, M, k, notes)
+        return _checked_dense(
+            L, M, k, notes, ratio, median, "no shifted matrix L - sigma M factored"
+        )
+    raise _needles(ratio, median, "no shifted matrix L - sigma M could be factored")
+
+
+def _checked_dense(
+    L: Any, M: Any, k: int, notes: list[str], ratio: np.ndarray, median: float, why: str
+) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+    """The dense solve of a fallback, which must pass the check too: on a pencil so extreme
+    that no shift factors, LAPACK's answer is rounding as well (a needle mesh: every eigenvalue
+    6e16 with residual 9e-5), and that is said, not returned."""
+    evals, evecs, info = _dense(L, M, k, notes)
+    if info.residual <= TOLERANCE and info.orthogonality <= TOLERANCE:
+        return evals, evecs, info
+    raise _needles(
+        ratio, median, f"{why}, and the dense solve fails (residual {info.residual:.2g})"
+    )
+
+
+def _needles(ratio: np.ndarray, median: float, why: str) -> NotPositiveDefiniteError:
     worst = np.argsort(-ratio)[:5]
-    raise NotPositiveDefiniteError(
-        f"no shifted matrix L - sigma M could be factored (sigma down to "
-        f"{-SHIFTS[-1] * median:.3g}): the mesh has degenerate simplices or needles whose cotan "
+    return NotPositiveDefiniteError(
+        f"{why} (shifts sigma tried down to {-SHIFTS[-1] * median:.3g}): the mesh has "
+        "degenerate simplices or needles whose cotan "
         f"weights dwarf their masses, around vertices {worst.tolist()} (L_ii / M_ii up to "
         f"{float(ratio[worst[0]]):.3g}, median {median:.3g}); use robust operators "
         "(torchcotan.robust_laplacian, compute_operators(..., robust=True)) or clean the mesh "
@@ -356,14 +379,24 @@ def all_found_below_last(L: Any, M: Any, evals: np.ndarray) -> bool:
 
 
 def component_indicators(L: Any, k: int) -> np.ndarray:
-    """(n, min(c, k)): the indicators of the first connected components of the graph of L's
-    nonzero off-diagonal entries, each in L's null space (its rows sum to zero)."""
+    """(n, min(c, k)): the indicators of the first c connected components of the graph of L's
+    nonzero off-diagonal entries that lie in L's null space (the rows of all their vertices sum
+    to zero; a vertex without edges but with L_ii > 0, as the robust Laplacian gives one, is a
+    component that does not)."""
     A = L.tocoo()
+    n = L.shape[0]
     off = (A.row < A.col) & (A.data != 0)
-    count, label = connected_components(np.stack([A.row[off], A.col[off]], 1), L.shape[0])
-    ind = np.zeros((L.shape[0], min(count, k)))
-    rows = np.flatnonzero(label < ind.shape[1])
-    ind[rows, label[rows]] = 1.0
+    count, label = connected_components(np.stack([A.row[off], A.col[off]], 1), n)
+    size = float(abs(L).sum(axis=0).max()) if n else 0.0
+    rowsum = np.abs(np.asarray(L.sum(axis=1)).ravel())
+    null = np.ones(count, dtype=bool)
+    null[label[rowsum > 1e-10 * size]] = False
+    keep = np.flatnonzero(null)[:k]
+    column = np.full(count, -1)
+    column[keep] = np.arange(keep.size)
+    ind = np.zeros((n, keep.size))
+    rows = np.flatnonzero(column[label] >= 0)
+    ind[rows, column[label[rows]]] = 1.0
     return ind
 
 

@@ -30,7 +30,8 @@ class LDLFactor:
 
     Raises:
         NotPositiveDefiniteError: with ``positive_definite=True``, where a pivot of D is not
-            positive (A is not positive definite).
+            positive, or not above ``PIVOT_TOL`` of its diagonal entry (A is not numerically
+            positive definite).
         ZeroPivotError: where the factorisation meets a zero pivot, or one at or below
             ``PIVOT_TOL`` of its diagonal entry (A is numerically singular, or not
             quasi-definite in QDLDL's ordering).
