@@ -20,8 +20,10 @@ from .cholesky import NotPositiveDefiniteError
 PIVOT_TOL = 1e-12
 """A pivot d_i at or below this fraction of its row's diagonal entry is rounding: the matrix is
 numerically singular there. Measured on ``L - sigma M`` (sigma = -1e-8 times the median
-``L_ii / M_ii``): the smallest ratio is 3e-5 to 4e-5 on spot, the bunny and an icosphere, and
-3e-16 on the bunny with needles (a fifth of its faces collapsed to 1e-14), which CHOLMOD finds
+``L_ii / M_ii``): the smallest ratio is 3e-5 to 4e-5 on spot, the bunny and a 2,562-vertex
+icosphere, 5e-6 to 7e-6 on smaller icospheres and the octopus tets, 4e-7 to 7e-7 on strongly
+graded meshes and triangles of aspect 1e4 (it shrinks about as 1e-8 n), and 3e-16 on the bunny
+with needles (a fifth of its faces collapsed to 1e-14), which CHOLMOD finds
 not positive definite in its order and whose eigenpairs from QDLDL's factor were garbage."""
 
 
