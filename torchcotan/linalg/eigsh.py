@@ -266,19 +266,17 @@ def _shift_invert(
     """(evals, evecs, method) by ARPACK checked by inertia (``arpack_first``: only with the
     first shift, so on a pencil whose matrices are not extreme) or the block solver."""
     n = L.shape[0]
+    failed: tuple[np.ndarray, np.ndarray] | None = None  # ARPACK's pairs that failed the check
     if arpack_first:
         try:
-            evals, evecs = arpack_eigsh(L, M, k + 1, sigma, solve)  # one more: its gap
+            evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
         except sla.ArpackError as err:
             notes.append(f"arpack failed ({err}): block solver")
         else:
-            tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
-            below = count_below(L, M, tau)
-            found = int(np.count_nonzero(evals < tau))
-            if below is not None and below == found:
-                return evals[:k], evecs[:, :k], "arpack"
-            why = "no symmetric LDL^T" if below is None else f"{below} below it, {found} found"
-            notes.append(f"arpack: inertia check at tau = {tau:.6g} failed ({why}): block solver")
+            if ok:
+                return evals, evecs, "arpack"
+            failed = (evals, evecs)
+            notes.append("block solver")
         # the block solver's multi-column solves want CHOLMOD's factor, not QDLDL's
         try:
             solve = CholeskyFactor.from_scipy(L - sigma * M).solve_numpy
@@ -301,17 +299,39 @@ def _shift_invert(
         return evals, evecs, "block"
     except NotConvergedError as err:
         notes.append(f"block solver: {err}: arpack")
-    evals, evecs = arpack_eigsh(L, M, k + 1 if k + 1 < n else k, sigma, solve)
-    if evals.shape[0] > k:  # checked as above, where there is room for its gap
-        tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
-        below = count_below(L, M, tau)
-        if below is None or below != int(np.count_nonzero(evals < tau)):
-            if n <= DENSE_FALLBACK_LIMIT:
-                notes.append(f"arpack: inertia check at tau = {tau:.6g} failed: dense solve")
-                evals, evecs, _ = _dense(L, M, k, notes)
-                return evals, evecs, "dense"
-            notes.append(f"arpack: inertia check at tau = {tau:.6g} failed (result kept)")
-    return evals[:k], evecs[:, :k], "arpack"
+    if failed is None:  # not run yet (the same run would fail the same check)
+        evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
+        if ok:
+            return evals, evecs, "arpack"
+        failed = (evals, evecs)
+    if n <= DENSE_FALLBACK_LIMIT:
+        notes.append("dense solve")
+        evals, evecs, _ = _dense(L, M, k, notes)
+        return evals, evecs, "dense"
+    notes.append("arpack's result kept")
+    return failed[0], failed[1], "arpack"
+
+
+def _arpack_checked(
+    L: Any,
+    M: Any,
+    k: int,
+    sigma: float,
+    solve: Callable[[np.ndarray], np.ndarray],
+    notes: list[str],
+) -> tuple[np.ndarray, np.ndarray, bool]:
+    """ARPACK's k pairs (it computes one more, for the gap) and whether Sylvester's law of
+    inertia confirms them: the count of eigenvalues below ``tau``, just above the k-th, is the
+    number found there (a failure is noted). k + 1 < n (the sparse paths have 4 k < n)."""
+    evals, evecs = arpack_eigsh(L, M, k + 1, sigma, solve)
+    tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
+    below = count_below(L, M, tau)
+    found = int(np.count_nonzero(evals < tau))
+    ok = below is not None and below == found
+    if not ok:
+        why = "no symmetric LDL^T" if below is None else f"{below} below it, {found} found"
+        notes.append(f"arpack: inertia check at tau = {tau:.6g} failed ({why})")
+    return evals[:k], evecs[:, :k], ok
 
 
 def _refine(
