@@ -352,10 +352,22 @@ def vertex_gradient(
     return out.to(verts.dtype)
 
 
+WORD_INTS = {8: torch.int64, 4: torch.int32, 2: torch.int16}  # element size -> its int type
+_SHIFTS: dict[tuple[torch.device, torch.dtype], Tensor] = {}
+
+
+def word_bits(words: Tensor, like: Tensor) -> Tensor:
+    """The bits of the int64 ``words`` (little-endian: entry i is bit i % 64 of word i // 64),
+    one per entry of ``like`` (n,), as 0 / 1 in the integer type of like's element width."""
+    ints, n = WORD_INTS[like.element_size()], like.numel()
+    key = (like.device, ints)
+    shifts = _SHIFTS.get(key)
+    if shifts is None:  # made once per device and width
+        shifts = _SHIFTS.setdefault(
+            key, torch.arange(8 * like.element_size(), dtype=ints, device=like.device)
+        )
+    return (words.view(ints)[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
+
+
 def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
-    size = h.element_size()
-    ints = {8: torch.int64, 4: torch.int32, 2: torch.int16}[size]
-    shifts = torch.arange(8 * size, dtype=ints, device=h.device)
-    n = h.numel()
-    bits = (words.view(ints)[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
-    return h.clamp_min_(0.0).mul_(bits.view(h.shape).to(h.dtype))
+    return h.clamp_min_(0.0).mul_(word_bits(words, h).view(h.shape).to(h.dtype))

@@ -27,9 +27,7 @@ from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .. import _backend
-
-_INTS = {8: torch.int64, 4: torch.int32, 2: torch.int16}
-_SHIFTS: dict[tuple[torch.device, torch.dtype], Tensor] = {}
+from ..kernels.torch_ops import WORD_INTS, word_bits
 
 
 @functools.lru_cache(maxsize=64)
@@ -52,16 +50,9 @@ def dropout_keep(like: Tensor, p: float, scale: float = 1.0) -> Tensor:
     only; no boolean tensors, whose kernels are several times slower than float ones on the CPU.
     """
     size = like.element_size()
-    if p == 0.5 and size in _INTS:
-        ints, n = _INTS[size], like.numel()
-        words = random_words(n, like.device).view(ints)  # all bits uniform
-        key = (like.device, ints)
-        shifts = _SHIFTS.get(key)
-        if shifts is None:
-            shifts = torch.arange(8 * size, dtype=ints, device=like.device)
-            shifts = _SHIFTS.setdefault(key, shifts)
-        pattern = _bit_pattern(like.dtype, ints, float(scale))
-        bits = (words[:, None] >> shifts).bitwise_and_(1).view(-1)[:n]
+    if p == 0.5 and size in WORD_INTS:
+        bits = word_bits(random_words(like.numel(), like.device), like)  # all bits uniform
+        pattern = _bit_pattern(like.dtype, WORD_INTS[size], float(scale))
         return bits.mul_(pattern).view(like.dtype).view(like.shape)
     return torch.rand_like(like).ge_(p).mul_(scale)
 
@@ -79,7 +70,7 @@ def relu_dropout_(h: Tensor, p: float) -> Tensor:
     float32 / float64 h, one fused pass of the backend's kernel instead of five torch passes."""
     if p == 0.0:
         return h.clamp_min_(0.0)
-    if p == 0.5 and h.is_contiguous() and h.element_size() in _INTS:
+    if p == 0.5 and h.is_contiguous() and h.element_size() in WORD_INTS:
         try:
             kernels = _backend.select(h)
         except ValueError:  # a backend forced by use_backend that cannot take h: the torch ops
