@@ -588,6 +588,10 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     swap = scipy.sparse.csc_matrix(np.array([[0.0, 1.0], [1.0, 0.0]]))  # a zero first pivot
     with pytest.raises(ZeroPivotError):
         LDLFactor(swap)
+    # at an eigenvalue (L's null space, tau = 0) SuperLU's last pivot is rounding of either
+    # sign: no count (it gave one, 0 or 1 by chance)
+    assert eigsh.count_below(L, M, 0.0) is None
+    assert eigsh.count_below(L, M, tau) == i + 1
     # count_below falls back to SuperLU, which cannot count this one either: no count, not a
     # wrong one
     assert eigsh.count_below(swap, scipy.sparse.identity(2, format="csr"), 0.0) in (None, 1)
@@ -609,6 +613,37 @@ def test_block_failure_on_a_symmetric_mesh_falls_back_to_checked_arpack_or_dense
     M = dense(tc.mass_matrix(verts, faces))
     ref = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, k - 1))
     np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-9, atol=1e-9 * ref[-1])
+
+
+def test_no_certain_spectrum_above_the_dense_limit_raises(monkeypatch: pytest.MonkeyPatch) -> None:
+    # as above with the dense fallback out of reach: ARPACK's result, which the inertia check
+    # refused (copies missing), was returned with a note; now the solve says it failed
+    monkeypatch.setattr(eigsh, "BLOCK_MAX_SOLVES", 12)
+    monkeypatch.setattr(eigsh, "DENSE_FALLBACK_LIMIT", 0)
+    verts, faces = _sphere(4)
+    k = eigsh.ARPACK_MAX_KN // verts.shape[0] + 1
+    real = eigsh.arpack_eigsh
+
+    def missing_one(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        evals, evecs = real(*args)  # type: ignore[arg-type]
+        keep = np.arange(evals.size) != 5
+        return evals[keep], evecs[:, keep]
+
+    monkeypatch.setattr(eigsh, "arpack_eigsh", missing_one)
+    with pytest.raises(tc.linalg.NotConvergedError, match=r"too large for the dense fallback"):
+        tc.laplacian_eigs(verts, faces, k=k)
+
+    # an ARPACK that does not converge there: the same error, not scipy's ArpackNoConvergence
+    def no_convergence(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        raise scipy.sparse.linalg.ArpackNoConvergence("no convergence", np.ones(0), np.ones(0))
+
+    monkeypatch.setattr(eigsh, "arpack_eigsh", no_convergence)
+    with pytest.raises(tc.linalg.NotConvergedError, match="arpack failed"):
+        tc.laplacian_eigs(verts, faces, k=k)
+    # and with the dense fallback in reach, the dense solve
+    monkeypatch.setattr(eigsh, "DENSE_FALLBACK_LIMIT", 8000)
+    pairs = tc.laplacian_eigs(verts, faces, k=k)
+    assert pairs.info.method == "dense" and any("arpack failed" in n for n in pairs.info.notes)
 
 
 def test_a_vertex_without_edges_but_with_a_diagonal_is_not_null() -> None:

@@ -139,8 +139,9 @@ def _cholesky(A: np.ndarray) -> np.ndarray | None:
     return None if info != 0 else R
 
 
-class NotConvergedError(Exception):
-    """The block solver did not converge within its budget of solves (or could not run)."""
+class NotConvergedError(RuntimeError):
+    """An eigensolver did not converge within its budget of solves (or could not run); from
+    ``generalized_eigsh``: no solver found the k smallest pairs for certain."""
 
 
 class _Mass:

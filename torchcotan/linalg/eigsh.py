@@ -25,7 +25,7 @@ shift-invert solvers runs on ``(L - sigma M)^{-1} M`` with that factor:
   found. Where it cannot run (k above about n / 2, too many for its basis, or no block wide
   enough for a multiplicity) or does not converge within its budget of solves, ARPACK computes
   the pairs instead, checked by the same inertia count, and where that fails a dense solve
-  (up to ``DENSE_FALLBACK_LIMIT`` rows).
+  (up to ``DENSE_FALLBACK_LIMIT`` rows; above, ``NotConvergedError``).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from .block_eigs import (
     sparse_times_dense,
 )
 from .cholesky import CholeskyFactor, NotPositiveDefiniteError
-from .ldl import LDLFactor, ZeroPivotError
+from .ldl import PIVOT_TOL, LDLFactor, ZeroPivotError
 
 # Crossovers measured on one thread (simplified ellipsoids and SHREC07 surfaces of 300 to
 # 6000 vertices, k = 16, 64, 128): LAPACK's dense eigh wins up to about 500 rows and wherever
@@ -155,6 +155,9 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
         NotPositiveDefiniteError: no shifted matrix could be factored and the problem is too
             large to solve densely; the message names the vertices with the largest
             ``L_ii / M_ii`` (the needles).
+        NotConvergedError: (a RuntimeError) neither the block solver nor ARPACK found the k
+            smallest pairs for certain (out of budget, or the inertia check failed) and the
+            problem is too large to solve densely; never a spectrum with copies missing.
     """
     ind = component_indicators(L, k)  # the solvers' known null space, and the snap's
     if ind.shape[1] and L.shape[0]:
@@ -266,7 +269,6 @@ def _shift_invert(
     """(evals, evecs, method) by ARPACK checked by inertia (``arpack_first``: only with the
     first shift, so on a pencil whose matrices are not extreme) or the block solver."""
     n = L.shape[0]
-    failed: tuple[np.ndarray, np.ndarray] | None = None  # ARPACK's pairs that failed the check
     if arpack_first:
         try:
             evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
@@ -275,7 +277,6 @@ def _shift_invert(
         else:
             if ok:
                 return evals, evecs, "arpack"
-            failed = (evals, evecs)
             notes.append("block solver")
         # the block solver's multi-column solves want CHOLMOD's factor, not QDLDL's
         try:
@@ -299,17 +300,24 @@ def _shift_invert(
         return evals, evecs, "block"
     except NotConvergedError as err:
         notes.append(f"block solver: {err}: arpack")
-    if failed is None:  # not run yet (the same run would fail the same check)
-        evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
-        if ok:
-            return evals, evecs, "arpack"
-        failed = (evals, evecs)
+    if not arpack_first:  # not run yet (a rerun would fail the same way)
+        try:
+            evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
+        except sla.ArpackError as err:  # ArpackNoConvergence included
+            notes.append(f"arpack failed ({err})")
+        else:
+            if ok:
+                return evals, evecs, "arpack"
     if n <= DENSE_FALLBACK_LIMIT:
         notes.append("dense solve")
         evals, evecs, _ = _dense(L, M, k, notes)
         return evals, evecs, "dense"
-    notes.append("arpack's result kept")
-    return failed[0], failed[1], "arpack"
+    raise NotConvergedError(
+        f"no solver found the {k} smallest eigenpairs of this {n}-row pencil for certain, and "
+        f"it is too large for the dense fallback (at most {DENSE_FALLBACK_LIMIT} rows): "
+        + "; ".join(notes)
+        + ". Ask for fewer pairs, or see SolveInfo's notes of a smaller k for what fails"
+    )
 
 
 def _arpack_checked(
@@ -364,7 +372,9 @@ def count_below(L: Any, M: Any, tau: float) -> int | None:
     P^T = L D L^T``, QDLDL's (``LDLFactor``; 2.0 ms against SuperLU's 3.0 ms on a 1,500-vertex
     surface), or where it meets a zero pivot SuperLU's with diagonal pivots only and a symmetric
     minimum-degree ordering (D the diagonal of its U). None where that is not symmetric either (a
-    zero pivot made SuperLU pivot off the diagonal) or fails: no count, rather than a wrong one."""
+    zero pivot made SuperLU pivot off the diagonal), fails, or meets a pivot at the rounding
+    level (``PIVOT_TOL``: tau at an eigenvalue, where the sign is noise): no count, rather than
+    a wrong one."""
     A = sp.csc_matrix(L - tau * M)
     try:
         return LDLFactor(A).negative_pivots()
@@ -381,7 +391,13 @@ def count_below(L: Any, M: Any, tau: float) -> int | None:
         return None
     if not np.array_equal(lu.perm_r, lu.perm_c):
         return None
-    return int(np.count_nonzero(lu.U.diagonal() < 0))
+    pivots = lu.U.diagonal()
+    row = np.empty_like(lu.perm_c)
+    row[lu.perm_c] = np.arange(row.size)  # pivot i eliminates row row[i] of A
+    diag = np.maximum(np.abs(A.diagonal())[row], np.finfo(float).tiny)
+    if bool((np.abs(pivots) <= PIVOT_TOL * diag).any()):  # tau at an eigenvalue: rounding
+        return None
+    return int(np.count_nonzero(pivots < 0))
 
 
 def all_found_below_last(L: Any, M: Any, evals: np.ndarray) -> bool:
