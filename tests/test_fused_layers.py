@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 import torch
 from conftest import kuhn_mesh
@@ -192,6 +193,78 @@ def test_complex_gradient_features_match_the_complex_formula(rotations: bool) ->
         A = A + 1j * layer.A_im.weight
     u = torch.complex(g[:, 0], g[:, 1])
     torch.testing.assert_close(layer(g, True), torch.tanh((u.conj() * (u @ A.T)).real))
+
+
+def test_float32_tanh_kernel_is_within_one_ulp() -> None:
+    import torchcotan.kernels.numba_cpu as numba_kernels
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate(
+        [
+            np.linspace(-12.0, 12.0, 1_000_001),
+            3.0 * rng.standard_normal(500_000),
+            10.0 ** np.linspace(-38.0, 1.2, 50_000),
+            -(10.0 ** np.linspace(-38.0, 1.2, 50_000)),
+            [0.0, -0.0, np.inf, -np.inf, np.nan, 9.05, 9.1, 9.2, 1e-45],
+        ]
+    ).astype(np.float32)
+    # dot_tanh(g, b) with g = [x | -0], b = [1 | 0] is tanh(x + -0) = tanh(x): its own tanh
+    C = x.size
+    g = torch.full((1, 2 * C), -0.0)
+    g[0, :C] = torch.from_numpy(x)
+    b = torch.zeros(1, 2 * C)
+    b[0, :C] = 1.0
+    out = numba_kernels.dot_tanh(g, b)[0].numpy()
+    ref = np.tanh(x.astype(np.float64))
+    finite = np.isfinite(ref)
+    ulp = np.spacing(np.abs(ref[finite]).astype(np.float32)).astype(np.float64)
+    err = np.abs(out[finite].astype(np.float64) - ref[finite]) / ulp
+    assert err.max() <= 1.0, (err.max(), x[finite][err.argmax()])
+    assert np.isnan(out[np.isnan(x)]).all()
+    assert np.array_equal(np.signbit(out[x == 0]), np.signbit(x[x == 0]))  # -0.0 stays
+    assert np.array_equal(out[np.abs(x) >= 9.1], np.sign(x[np.abs(x) >= 9.1]))  # saturated
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("V", [3, 2000])  # the second: the parallel kernels (V C > 2^16)
+def test_dot_tanh_kernels_agree_with_the_torch_ops(dtype: torch.dtype, V: int) -> None:
+    import torchcotan.kernels.numba_cpu as numba_kernels
+    import torchcotan.kernels.torch_ops as torch_kernels
+
+    C = 40
+    g, b = (3.0 * torch.randn(V, 2 * C, dtype=dtype, generator=_gen(i)) for i in (1, 2))
+    df = torch.randn(V, C, dtype=dtype, generator=_gen(3))
+    dg = torch.randn(V, 2 * C, dtype=dtype, generator=_gen(4))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        ours = numba_kernels.dot_tanh(g, b)
+        f = torch_kernels.dot_tanh(g, b)
+        grad_ours = numba_kernels.dot_tanh_grad(df, f, g)
+        add_ours = numba_kernels.dot_tanh_grad_add_(dg.clone(), df, f, b)
+    finally:
+        torch.set_num_threads(threads)
+    # (torch's addcmul may fuse the multiply-add: rounding-level differences)
+    tol = {"rtol": 3e-7, "atol": 1e-6} if dtype == torch.float32 else {"rtol": 1e-15, "atol": 1e-14}
+    torch.testing.assert_close(ours, f, **tol)
+    torch.testing.assert_close(grad_ours, torch_kernels.dot_tanh_grad(df, f, g), **tol)
+    torch.testing.assert_close(add_ours, torch_kernels.dot_tanh_grad_add_(dg, df, f, b), **tol)
+
+
+def test_float32_fused_gradient_features_match_the_autograd_graph() -> None:
+    torch.manual_seed(5)
+    fused = tc.nn.SpatialGradientFeatures(16)
+    plain = tc.nn.SpatialGradientFeatures(16, fused=False)
+    plain.load_state_dict(fused.state_dict())
+    g = torch.randn(500, 2, 16, generator=_gen(8))
+    results = []
+    for layer in (fused, plain):
+        gr = g.clone().requires_grad_(True)
+        out = layer(gr, True)
+        grads = torch.autograd.grad(out.sin().sum(), [gr, *layer.parameters()])
+        results.append([out.detach(), *grads])
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, rtol=2e-5, atol=1e-5)
 
 
 # ----------------------------------------------------------------------------- fused=False

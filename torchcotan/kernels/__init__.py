@@ -35,6 +35,11 @@ positions, nnz, tol)``                                      gradient operator, v
 ``relu_dropout_bits_(h, words)``                            h, in place: ReLU, then 0 where
                                                             bit i % 64 of words[i // 64] is
                                                             clear (h contiguous, words int64)
+``dot_tanh(g, b)``                                          (V, C): tanh(g[:, :C] b[:, :C] +
+                                                            g[:, C:] b[:, C:]), g, b (V, 2C)
+``dot_tanh_grad(df, f, g)``                                 (V, 2C): g (df (1 - f^2)) per half
+``dot_tanh_grad_add_(dg, df, f, b)``                        dg += b (df (1 - f^2)) per half, in
+                                                            place (dg contiguous)
 ==========================================================  ====================================
 
 and the constants ``TAKES`` (what it supports, for error messages) and ``FORK_SAFE``. Shapes:

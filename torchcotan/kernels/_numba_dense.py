@@ -9,6 +9,7 @@ product, because the tensors do not stay in cache between passes. Rows (or words
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
@@ -26,3 +27,74 @@ def relu_dropout_bits(h, words):  # type: ignore[no-untyped-def]
             if (word >> b) & 1 == 0:
                 r = r * 0.0
             h[base + b] = r
+
+
+# tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 9.1 (beyond, float32 tanh is +-1): a rational fit of
+# the relative error (2.4e-8 at most, evaluated in float64), so that the float32 result is
+# within 0.9 ulp of tanh (measured on 4.4 million float32 values in [-12, 12] and down to
+# 1e-38); 10x faster than torch's float32 tanh on AVX2 (0.3 against 3.4 ns per entry).
+_P1, _P2, _P3, _P4 = (
+    0.13377490519736618,
+    0.0034912792957854104,
+    2.053390375539252e-05,
+    1.324259274156428e-08,
+)
+_Q1, _Q2, _Q3, _Q4 = (
+    0.4671081079398013,
+    0.025860872369882448,
+    0.0003278402528945909,
+    7.732355634756005e-07,
+)
+_TANH_CLAMP = 9.1
+
+
+@nb.njit(inline="always", nogil=True, error_model="numpy")
+def _tanh_of_float32(x):  # type: ignore[no-untyped-def]
+    """tanh of a float32 value, in float64 within 0.9 ulp of float32 (NaN stays NaN)."""
+    c = _TANH_CLAMP if x > _TANH_CLAMP else np.float64(x)  # NaN fails both tests: stays
+    c = -_TANH_CLAMP if c < -_TANH_CLAMP else c
+    s = c * c
+    return (
+        c
+        * (1.0 + s * (_P1 + s * (_P2 + s * (_P3 + s * _P4))))
+        / (1.0 + s * (_Q1 + s * (_Q2 + s * (_Q3 + s * _Q4))))
+    )
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def dot_tanh_f32(g, b, f):  # type: ignore[no-untyped-def]
+    """``f[i, c] = tanh(g[i, c] b[i, c] + g[i, C + c] b[i, C + c])`` for float32 g, b (V, 2C)
+    and f (V, C): the products and sum in float32 as the torch ops, tanh within 0.9 ulp."""
+    V, C = f.shape
+    for i in nb.prange(V):
+        for c in range(C):
+            p = g[i, c] * b[i, c] + g[i, C + c] * b[i, C + c]
+            f[i, c] = _tanh_of_float32(p)
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def dot_tanh_grad(df, f, g, q):  # type: ignore[no-untyped-def]
+    """``q[i, j C + c] = g[i, j C + c] d_ic`` (j = 0, 1) with ``d = df (1 - f^2)``, the
+    derivative of tanh at its value f: what ``dot_tanh`` gives b's gradient (and g's, with
+    ``dot_tanh_grad_add``). float32 or float64, in the dtype of the inputs."""
+    V, C = f.shape
+    one = np.float32(1.0)  # typed: a float64 literal would compute float32 in float64
+    for i in nb.prange(V):
+        for c in range(C):
+            y = f[i, c]
+            d = df[i, c] * (one - y * y)
+            q[i, c] = g[i, c] * d
+            q[i, C + c] = g[i, C + c] * d
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def dot_tanh_grad_add(dg, df, f, b):  # type: ignore[no-untyped-def]
+    """In place ``dg[i, j C + c] += b[i, j C + c] d_ic``, d as in ``dot_tanh_grad``."""
+    V, C = f.shape
+    one = np.float32(1.0)
+    for i in nb.prange(V):
+        for c in range(C):
+            y = f[i, c]
+            d = df[i, c] * (one - y * y)
+            dg[i, c] += b[i, c] * d
+            dg[i, C + c] += b[i, C + c] * d

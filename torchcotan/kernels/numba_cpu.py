@@ -33,6 +33,7 @@ from torch import Tensor
 from . import _numba_dense as nbd
 from . import _numba_simplex as nbk
 from . import _numba_sparse as nbs
+from . import torch_ops
 from .edges import pair_index_table, simplex_edge_order
 from .layout import RowLayout
 
@@ -308,6 +309,27 @@ def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
     flat = h.view(-1).numpy()  # h is contiguous (checked by the caller): in place
     _dense(nbd.relu_dropout_bits, flat.size, flat, _np(words))
     return h
+
+
+def dot_tanh(g: Tensor, b: Tensor) -> Tensor:
+    if g.dtype != torch.float32:  # the kernel's tanh is float32's: float64 takes torch's
+        return torch_ops.dot_tanh(g, b)
+    V, C = g.shape[0], g.shape[1] // 2
+    f = torch.empty((V, C), dtype=g.dtype)
+    _dense(nbd.dot_tanh_f32, f.numel(), _np(g), _np(b), f.numpy())
+    return f
+
+
+def dot_tanh_grad(df: Tensor, f: Tensor, g: Tensor) -> Tensor:
+    q = torch.empty(g.shape, dtype=g.dtype)
+    _dense(nbd.dot_tanh_grad, f.numel(), _np(df), _np(f), _np(g), q.numpy())
+    return q
+
+
+def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
+    out = dg.numpy()  # dg is contiguous (checked by the caller): in place
+    _dense(nbd.dot_tanh_grad_add, f.numel(), out, _np(df), _np(f), _np(b))
+    return dg
 
 
 def csr_dense_product(

@@ -371,3 +371,22 @@ def word_bits(words: Tensor, like: Tensor) -> Tensor:
 
 def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
     return h.clamp_min_(0.0).mul_(word_bits(words, h).view(h.shape).to(h.dtype))
+
+
+def dot_tanh(g: Tensor, b: Tensor) -> Tensor:
+    C = g.shape[1] // 2
+    f = g[:, :C] * b[:, :C]
+    return f.addcmul_(g[:, C:], b[:, C:]).tanh_()
+
+
+def dot_tanh_grad(df: Tensor, f: Tensor, g: Tensor) -> Tensor:
+    V, C = f.shape
+    d = torch.ops.aten.tanh_backward(df, f)[:, None]
+    return (g.view(V, 2, C) * d).view(V, 2 * C)
+
+
+def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
+    V, C = f.shape
+    d = torch.ops.aten.tanh_backward(df, f)[:, None]
+    dg.view(V, 2, C).addcmul_(b.view(V, 2, C), d)
+    return dg

@@ -9,6 +9,9 @@ import torch
 from torch import Tensor, nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
+from .. import _backend
+from ..kernels import torch_ops
+
 
 class SpatialGradientFeatures(nn.Module):
     """``tanh`` of learned inner products between the gradients of C feature channels.
@@ -83,33 +86,43 @@ def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
     return torch.cat([torch.cat([Wr, Wi], 1), torch.cat([-Wi, Wr], 1)], 0)
 
 
+def _kernels(g: Tensor) -> Any:
+    """The backend module for the elementwise passes (``dot_tanh``...): the numba kernels on
+    the CPU, where a float32 tanh is 10x faster than torch's on AVX2; the torch ops where a
+    backend forced by ``use_backend`` cannot take g."""
+    try:
+        return _backend.select(g)
+    except ValueError:
+        return torch_ops
+
+
 class _ComplexFeatures(torch.autograd.Function):
     """f = tanh(g_x * b_x + g_y * b_y) with [b_x | b_y] = [g_x | g_y] W: one (V, 2C) x (2C, 2C)
-    product forward and two backward, with three elementwise passes each way, where the autograd
-    graph of the same expression runs four (V, C) x (C, C) products forward (eight backward)
-    and about twice the passes."""
+    product forward and two backward, with one elementwise pass forward and two backward (the
+    backend's ``dot_tanh`` kernels), where the autograd graph of the same expression runs four
+    (V, C) x (C, C) products forward (eight backward) and about six times the passes."""
 
     @staticmethod
     def forward(ctx: FunctionCtx, g: Tensor, A_re: Tensor, A_im: Tensor | None) -> Tensor:
-        C = A_re.shape[0]
         W = _complex_weight(A_re, A_im)
         b = g @ W
-        f = g[:, :C] * b[:, :C]
-        f.addcmul_(g[:, C:], b[:, C:]).tanh_()
+        kernels = _kernels(g)
+        f = kernels.dot_tanh(g, b)
         ctx.save_for_backward(g, b, f, W)
+        ctx.kernels = kernels  # type: ignore[attr-defined]
         return f
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         g, b, f, W = ctx.saved_tensors
-        V, C = f.shape
-        dp = torch.ops.aten.tanh_backward(df, f)[:, None]  # (V, 1, C)
-        q = (g.view(V, 2, C) * dp).view(V, 2 * C)  # d(features)/d(b), per component
+        C = f.shape[1]
+        kernels = ctx.kernels
+        df = df.contiguous()
+        q = kernels.dot_tanh_grad(df, f, g)  # d(features)/d(b), per component
         dg = None
         if ctx.needs_input_grad[0]:
-            dg = q @ W.T
-            dg.view(V, 2, C).addcmul_(b.view(V, 2, C), dp)
+            dg = kernels.dot_tanh_grad_add_(q @ W.T, df, f, b)
         dA_re = dA_im = None
         if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
             dW = g.T @ q
