@@ -111,7 +111,7 @@ def test_properties_and_finite_gradients(kind: str) -> None:
         verts, faces = _corrupt(kind, verts, faces, seed=1)
     v = verts.clone().requires_grad_(True)
     L, M = robust_laplacian(v, faces)
-    Ld = L.to_dense()
+    Ld = L.to_dense().detach()
     off = Ld - torch.diag(torch.diagonal(Ld))
     assert float(off.max()) <= 1e-6 * float(Ld.abs().max())  # no negative weights
     used = torch.zeros(verts.shape[0], dtype=torch.bool)

@@ -580,6 +580,19 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     i = 1 + int(np.argmax(np.diff(w[1:31]) / w[2:31]))  # the widest gap among the first 30
     tau = 0.5 * (w[i] + w[i + 1])
     assert LDLFactor(L - tau * M).negative_pivots() == int(np.count_nonzero(w < tau)) == i + 1
+    # the count by a refactorisation in F's analysis (same pattern), then F's solves again
+    before = F.solve_numpy(B)
+    assert F.inertia_of(L - tau * M) == i + 1
+    np.testing.assert_array_equal(F.solve_numpy(B), before)
+    assert eigsh.count_below(L, M, tau, F) == i + 1
+    np.testing.assert_array_equal(F.solve_numpy(B), before)
+    # another pattern (one more entry): a factor of its own, F untouched
+    extra = scipy.sparse.csr_matrix(([1e-9, 1e-9], ([0, 5], [5, 0])), shape=A.shape)
+    assert 5 not in L.getrow(0).indices  # not in L's pattern
+    assert F.inertia_of(L - tau * M + extra) == i + 1
+    with pytest.raises(ZeroPivotError):
+        F.inertia_of(L)  # singular: as the constructor
+    np.testing.assert_array_equal(F.solve_numpy(B), before)
     with pytest.raises(NotPositiveDefiniteError, match="not numerically positive definite"):
         LDLFactor(L - tau * M, positive_definite=True)
     # a pivot at the rounding level: singular (L's null space at tau = 0), no inertia to read

@@ -199,9 +199,7 @@ def _generalized_eigsh(
         except (NotPositiveDefiniteError, ZeroPivotError):
             notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
             continue
-        evals, evecs, method = _shift_invert(
-            L, M, k, sigma, factor.solve_numpy, null, arpack, notes
-        )
+        evals, evecs, method = _shift_invert(L, M, k, sigma, factor, null, arpack, notes)
         res, orth = quality(L, M, evals, evecs)
         for _ in range(2):
             if res <= TOLERANCE and orth <= TOLERANCE:
@@ -261,17 +259,20 @@ def _shift_invert(
     M: Any,
     k: int,
     sigma: float,
-    solve: Callable[[np.ndarray], np.ndarray],
+    factor: LDLFactor | CholeskyFactor,
     null: np.ndarray,
     arpack_first: bool,
     notes: list[str],
 ) -> tuple[np.ndarray, np.ndarray, str]:
     """(evals, evecs, method) by ARPACK checked by inertia (``arpack_first``: only with the
-    first shift, so on a pencil whose matrices are not extreme) or the block solver."""
+    first shift, so on a pencil whose matrices are not extreme) or the block solver, with the
+    factor of ``L - sigma M``."""
     n = L.shape[0]
+    solve = factor.solve_numpy
+    ldl = factor if isinstance(factor, LDLFactor) else None
     if arpack_first:
         try:
-            evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
+            evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes, ldl)
         except sla.ArpackError as err:
             notes.append(f"arpack failed ({err}): block solver")
         else:
@@ -327,13 +328,15 @@ def _arpack_checked(
     sigma: float,
     solve: Callable[[np.ndarray], np.ndarray],
     notes: list[str],
+    ldl: LDLFactor | None = None,
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """ARPACK's k pairs (it computes one more, for the gap) and whether Sylvester's law of
     inertia confirms them: the count of eigenvalues below ``tau``, just above the k-th, is the
-    number found there (a failure is noted). k + 1 < n (the sparse paths have 4 k < n)."""
+    number found there (a failure is noted). k + 1 < n (the sparse paths have 4 k < n).
+    ``ldl``: the QDLDL factor behind ``solve``, whose analysis the count reuses."""
     evals, evecs = arpack_eigsh(L, M, k + 1, sigma, solve)
     tau = float(evals[k - 1]) * (1.0 + INERTIA_MARGIN)
-    below = count_below(L, M, tau)
+    below = count_below(L, M, tau, ldl)
     found = int(np.count_nonzero(evals < tau))
     ok = below is not None and below == found
     if not ok:
@@ -366,7 +369,7 @@ def shift_invert_solver(L: Any, M: Any) -> tuple[float, Callable[[np.ndarray], n
     return sigma, factor.solve_numpy
 
 
-def count_below(L: Any, M: Any, tau: float) -> int | None:
+def count_below(L: Any, M: Any, tau: float, ldl: LDLFactor | None = None) -> int | None:
     """The number of eigenvalues of the pencil (L, M) below ``tau`` (M positive definite), by
     Sylvester's law of inertia: the negative pivots of a symmetric factorisation ``P (L - tau M)
     P^T = L D L^T``, QDLDL's (``LDLFactor``; 2.0 ms against SuperLU's 3.0 ms on a 1,500-vertex
@@ -374,10 +377,11 @@ def count_below(L: Any, M: Any, tau: float) -> int | None:
     minimum-degree ordering (D the diagonal of its U). None where that is not symmetric either (a
     zero pivot made SuperLU pivot off the diagonal), fails, or meets a pivot at the rounding
     level (``PIVOT_TOL``: tau at an eigenvalue, where the sign is noise): no count, rather than
-    a wrong one."""
+    a wrong one. ``ldl``: a QDLDL factor of a matrix of the same pattern (``L - sigma M``),
+    whose ordering and symbolic analysis are reused (``LDLFactor.inertia_of``)."""
     A = sp.csc_matrix(L - tau * M)
     try:
-        return LDLFactor(A).negative_pivots()
+        return LDLFactor(A).negative_pivots() if ldl is None else ldl.inertia_of(A)
     except ZeroPivotError:
         pass
     try:
