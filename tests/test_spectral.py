@@ -580,6 +580,13 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     i = 1 + int(np.argmax(np.diff(w[1:31]) / w[2:31]))  # the widest gap among the first 30
     tau = 0.5 * (w[i] + w[i + 1])
     assert LDLFactor(L - tau * M).negative_pivots() == int(np.count_nonzero(w < tau)) == i + 1
+    # QDLDL is given the upper triangle (from A's lower one, A symmetric), in any format
+    from torchcotan.linalg.ldl import _upper
+
+    for form in (A.tocsr(), A.tocsc(), A.tocoo()):
+        U = _upper(form)
+        assert U.format == "csc" and U.has_sorted_indices
+        np.testing.assert_array_equal(U.toarray(), np.triu(A.toarray()))
     # the count by a refactorisation in F's analysis (same pattern), then F's solves again
     before = F.solve_numpy(B)
     assert F.inertia_of(L - tau * M) == i + 1

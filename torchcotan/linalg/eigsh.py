@@ -379,11 +379,12 @@ def count_below(L: Any, M: Any, tau: float, ldl: LDLFactor | None = None) -> int
     level (``PIVOT_TOL``: tau at an eigenvalue, where the sign is noise): no count, rather than
     a wrong one. ``ldl``: a QDLDL factor of a matrix of the same pattern (``L - sigma M``),
     whose ordering and symbolic analysis are reused (``LDLFactor.inertia_of``)."""
-    A = sp.csc_matrix(L - tau * M)
+    A = L - tau * M
     try:
         return LDLFactor(A).negative_pivots() if ldl is None else ldl.inertia_of(A)
     except ZeroPivotError:
         pass
+    A = sp.csc_matrix(A)
     try:
         lu = sla.splu(
             A,

@@ -260,7 +260,9 @@ class SparsityPattern:
         v = values.detach().cpu().double().numpy() if isinstance(values, Tensor) else values
         V = self.num_verts
         A = sp.csr_matrix((v, self.layout.cols.numpy(), self.layout.row_ptr.numpy()), shape=(V, V))
-        return A if keep is None else A[keep][:, keep]
+        if keep is None or keep.shape[0] == V:  # every row kept (sorted, unique): no copy
+            return A
+        return A[keep][:, keep]
 
     def to(self, device: torch.device | str) -> SparsityPattern:
         """The same pattern with its index tensors on ``device`` (factorisations are not moved)."""
