@@ -143,3 +143,37 @@ def test_parallel_kernels_and_serial_twins_agree_exactly(
     for a, b in zip(serial, parallel, strict=True):
         assert torch.equal(a, b)
     assert numba_cpu.serial_twin(nbk.volumes_forward) is numba_cpu.serial_twin(nbk.volumes_forward)
+
+
+def test_surface_frames_and_winding_check_agree_across_backends() -> None:
+    from torchcotan.functional.gradients import _consistently_oriented
+
+    verts, faces = load("spot.obj")
+    gen = torch.Generator().manual_seed(0)
+    flipped = faces.clone()
+    pick = torch.rand(faces.shape[0], generator=gen) < 0.3
+    flipped[pick] = flipped[pick].flip(1)  # inconsistent winding: the frames orient first
+    V = verts.shape[0]
+    a, b = faces[0, :2].tolist()
+    # a fin on face 0's first edge, a face a-b-b, a vertex in a face V+1-b-b only (its normal
+    # is 0, computed: rounding where the cross product fuses), and an unused vertex
+    extra = torch.tensor([[a, b, V], [a, b, b], [V + 1, b, b]])
+    lift = torch.tensor([[0.0, 0.0, 0.3]])
+    more = torch.cat([verts, verts[:1] + lift, verts[1:2] - lift, verts[:1]])
+    cases = [
+        (verts, faces, True),
+        (verts, flipped, False),
+        (more, torch.cat([faces, extra]), False),
+    ]
+    for v, f, wound in cases:
+        mesh = tc.SimplexMesh(f, v.shape[0])
+        frames = []
+        for backend in ("numba", "torch"):
+            with tc.use_backend(backend):
+                assert _consistently_oriented(mesh) is wound
+                frames.append(vertex_frames(v, mesh))
+        torch.testing.assert_close(frames[0], frames[1], rtol=1e-12, atol=1e-12)
+        F = frames[0]
+        gram = F @ F.transpose(1, 2)
+        torch.testing.assert_close(gram, torch.eye(2, dtype=F.dtype).expand_as(gram))
+    assert torch.equal(F[-1], torch.eye(2, 3, dtype=F.dtype))  # the unused vertex

@@ -147,6 +147,8 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     n, dev = mesh.n, x.device
     if n == m:
         return torch.eye(m, dtype=x.dtype, device=dev).expand(V, m, m).clone()
+    if n == 2 and m == 3:
+        return _surface_frames(x, mesh)
     s = mesh.simplices
     flat = s.reshape(-1)
     k = n + 1
@@ -165,30 +167,42 @@ def _frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
         ok = (summed.norm(dim=1) > 1e-3 * length) & ~junction
         frame = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
         frame = _principal_where(~ok, frame, E, vol, s, 1, summed)[:, None, :]
-    elif n == 2 and m == 3:
-        normal = torch.linalg.cross(E[:, 0], E[:, 1])  # |.| = 2 area
-        seam = torch.zeros(V, dtype=torch.bool, device=dev)
-        if not _consistently_oriented(mesh):  # orient first: the sum then cancels only at seams
-            o = orient(s, weights=normal.norm(dim=1))
-            normal = torch.where(o.flips[:, None], -normal, normal)
-            seam[o.facets.faces[o.conflicts & (o.facets.counts == 2)].reshape(-1)] = True
-        summed = x.new_zeros((V, 3)).index_add(0, flat, normal.repeat_interleave(k, 0))
-        total = x.new_zeros(V).index_add(0, flat, normal.norm(dim=1).repeat_interleave(k))
-        unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        ok = (summed.norm(dim=1) > 1e-3 * total) & ~seam
-        N = summed / summed.norm(dim=1, keepdim=True).clamp_min(1e-300)
-        N = _principal_where(~ok, N, unit[:, None, :], vol, s, 1, summed)
-        ex = torch.tensor([1.0, 0.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
-        ey = torch.tensor([0.0, 1.0, 0.0], dtype=x.dtype, device=dev).expand(V, 3)
-        ref = torch.where((N * ex).sum(1, keepdim=True).abs() < 0.9, ex, ey)
-        e1 = ref - (ref * N).sum(1, keepdim=True) * N
-        e1 = e1 / e1.norm(dim=1, keepdim=True)
-        frame = torch.stack([e1, torch.linalg.cross(N, e1)], 1)
     else:
         frame = _principal(E, vol, flat, V, n, orthonormalise=True)
     used = torch.zeros(V, dtype=torch.bool, device=dev)
     used[flat] = True
     return torch.where(used[:, None, None], frame, default)
+
+
+def _surface_frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
+    """(V, 2, 3) tangent frames of a triangle surface in R^3 (see ``vertex_frames``): the
+    normal sums and the frames by the backend's kernels, the orientation and the fallback of
+    vertices whose normals cancel in torch."""
+    s, V, dev = mesh.simplices, x.shape[0], x.device
+    kernels = select(x)
+    sign = torch.ones(s.shape[0], dtype=x.dtype, device=dev)
+    seam = torch.zeros(V, dtype=torch.bool, device=dev)
+    if not _consistently_oriented(mesh):  # orient first: the sum then cancels only at seams
+        E = x[s[:, 1:]] - x[s[:, :1]]
+        o = orient(s, weights=torch.linalg.cross(E[:, 0], E[:, 1]).norm(dim=1))
+        sign = torch.where(o.flips, -1.0, 1.0).to(x.dtype)
+        seam[o.facets.faces[o.conflicts & (o.facets.counts == 2)].reshape(-1)] = True
+    summed, total = kernels.surface_normal_sums(x, s, sign)  # |normal| = 2 area
+    length = summed.norm(dim=1, keepdim=True)
+    bad = ~(length[:, 0] > 1e-3 * total) | seam
+    N = summed / length.clamp_min(1e-300)
+    if bool(bad.any()):  # the principal axis of the faces around them
+        E = x[s[:, 1:]] - x[s[:, :1]]
+        normal = sign[:, None] * torch.linalg.cross(E[:, 0], E[:, 1])
+        unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        vol = mesh._volumes(x[None])[0].to(x.dtype)
+        # a sum at the rounding level of its terms has no side (its sign differs between
+        # kernels that round differently): the axis's own sign there
+        side = torch.where(length > 1e-12 * total[:, None], summed, 0.0)
+        N = _principal_where(bad, N, unit[:, None, :], vol, s, 1, side)
+    used = torch.zeros(V, dtype=torch.bool, device=dev)
+    used[s.reshape(-1)] = True
+    return kernels.tangent_frames(N.contiguous(), used)
 
 
 def _principal_where(
@@ -204,7 +218,8 @@ def _principal_where(
     simplices around those vertices only (the fallback is rare: most meshes have no such
     vertex, and a batched eigh over all of them cost more than the rest of the frames). With
     ``side`` (V, m), each axis is turned to the side of its row where that is not orthogonal
-    (else the sign is the eigensolver's)."""
+    (else, or without ``side``, its largest component is positive: not the eigensolver's sign,
+    which rounding in the matrix can flip)."""
     if not bool(bad.any()):
         return axes
     V = axes.shape[0]
@@ -214,6 +229,10 @@ def _principal_where(
     sub = simplices[hit]
     flat = sub.reshape(-1)
     axis = _principal(E[hit], vol[hit], flat, V, d)[:, 0]
+    # a sign of its own, not the eigensolver's (which rounding in the matrix can flip): the
+    # largest component positive; then turned to the side where one is given
+    big = axis.gather(1, axis.abs().argmax(1, keepdim=True))
+    axis = torch.where(big < 0, -axis, axis)
     if side is not None:
         axis = torch.where((axis * side).sum(1, keepdim=True) < 0, -axis, axis)
     return torch.where(bad[:, None], axis, axes)
@@ -233,19 +252,8 @@ def _consistently_oriented(mesh: SimplexMesh) -> bool:
     """Whether every edge of the triangle mesh has at most two faces and two faces that share
     one traverse it in opposite directions (one pass over the mesh's face-edge table, no
     sort); faces that repeat a vertex do not count."""
-    s, E = mesh.simplices, mesh.num_edges
-    table = pair_index_table(2)
-    uses = torch.zeros(E + 1, dtype=torch.int64, device=s.device)
-    x_sum = uses.clone()
-    repeated = repeats_a_vertex(s)
-    for a, b in ((0, 1), (1, 2), (2, 0)):
-        # E where the pair is a repeated vertex, and for every pair of a face that repeats one
-        # (it has no orientation; orient leaves it out too)
-        edge = torch.where(repeated, E, mesh.pair_edges[:, table[a][b]])
-        uses = uses.index_add(0, edge, torch.ones_like(edge))
-        x_sum = x_sum.index_add(0, edge, torch.where(s[:, a] < s[:, b], 1, -1))
-    uses, x_sum = uses[:E], x_sum[:E]
-    return not bool(((uses > 2) | ((uses == 2) & (x_sum != 0))).any())
+    s = mesh.simplices
+    return select(s).consistently_wound(s, mesh.pair_edges, mesh.num_edges)
 
 
 def _principal(

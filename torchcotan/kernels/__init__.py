@@ -32,6 +32,15 @@ tol, wbar)``
 ``vertex_gradient(verts, simplices, frames, scale,          (d, nnz) values of the vertex
 positions, nnz, tol)``                                      gradient operator, verts (V, m)
                                                             (``functional.gradients``)
+``surface_normal_sums(verts, faces, sign)``                 (V, 3) sums of the faces' normals
+                                                            (sign times (x_b - x_a) x (x_c -
+                                                            x_a)) and (V,) of their norms,
+                                                            over each vertex's faces
+``consistently_wound(faces, pair_edge, E)``                 whether every edge has at most two
+                                                            faces, traversed in opposite
+                                                            directions where two
+``tangent_frames(normals, used)``                           (V, 2, 3) tangent frames of unit
+                                                            normals (``vertex_frames``)
 ``relu_dropout_bits_(h, words)``                            h, in place: ReLU, then 0 where
                                                             bit i % 64 of words[i // 64] is
                                                             clear (h contiguous, words int64)

@@ -31,6 +31,7 @@ import torch
 from torch import Tensor
 
 from . import _numba_dense as nbd
+from . import _numba_frames as nbf
 from . import _numba_simplex as nbk
 from . import _numba_sparse as nbs
 from . import torch_ops
@@ -309,6 +310,27 @@ def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
     flat = h.view(-1).numpy()  # h is contiguous (checked by the caller): in place
     _dense(nbd.relu_dropout_bits, flat.size, flat, _np(words))
     return h
+
+
+def surface_normal_sums(verts: Tensor, faces: Tensor, sign: Tensor) -> tuple[Tensor, Tensor]:
+    V = verts.shape[0]
+    summed, total = np.zeros((V, 3)), np.zeros(V)
+    nbf.surface_normal_sums(
+        _np(verts.to(torch.float64)), _np(faces), _np(sign.to(torch.float64)), summed, total
+    )
+    return torch.from_numpy(summed).to(verts.dtype), torch.from_numpy(total).to(verts.dtype)
+
+
+def consistently_wound(faces: Tensor, pair_edge: Tensor, num_edges: int) -> bool:
+    table = pair_index_table(2)
+    columns = np.array([table[0][1], table[1][2], table[2][0]], dtype=np.int64)
+    return bool(nbf.consistently_wound(_np(faces), _np(pair_edge), columns, num_edges))
+
+
+def tangent_frames(normals: Tensor, used: Tensor) -> Tensor:
+    frames = np.empty((normals.shape[0], 2, 3))
+    nbf.tangent_frames(_np(normals.to(torch.float64)), _np(used), frames)
+    return torch.from_numpy(frames).to(normals.dtype)
 
 
 def dot_tanh(g: Tensor, b: Tensor) -> Tensor:

@@ -390,3 +390,46 @@ def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
     d = torch.ops.aten.tanh_backward(df, f)[:, None]
     dg.view(V, 2, C).addcmul_(b.view(V, 2, C), d)
     return dg
+
+
+def surface_normal_sums(verts: Tensor, faces: Tensor, sign: Tensor) -> tuple[Tensor, Tensor]:
+    flat = faces.reshape(-1)
+    E = verts[faces[:, 1:]] - verts[faces[:, :1]]
+    normal = torch.linalg.cross(E[:, 0], E[:, 1])
+    # a face that repeats a vertex adds nothing (u x u is rounding where the product fuses)
+    repeated = (
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    )
+    normal = torch.where(repeated[:, None], 0.0, normal)
+    V = verts.shape[0]
+    summed = verts.new_zeros((V, 3)).index_add(
+        0, flat, (sign[:, None] * normal).repeat_interleave(3, 0)
+    )
+    total = verts.new_zeros(V).index_add(0, flat, normal.norm(dim=1).repeat_interleave(3))
+    return summed, total
+
+
+def tangent_frames(normals: Tensor, used: Tensor) -> Tensor:
+    V = normals.shape[0]
+    axes = torch.eye(3, dtype=normals.dtype, device=normals.device)
+    ref = torch.where(normals[:, :1].abs() < 0.9, axes[0], axes[1])
+    e1 = ref - (ref * normals).sum(1, keepdim=True) * normals
+    e1 = e1 / e1.norm(dim=1, keepdim=True)
+    frame = torch.stack([e1, torch.linalg.cross(normals, e1)], 1)
+    return torch.where(used[:, None, None], frame, axes[:2].expand(V, 2, 3))
+
+
+def consistently_wound(faces: Tensor, pair_edge: Tensor, num_edges: int) -> bool:
+    table = pair_index_table(2)
+    repeated = (
+        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    )
+    uses = torch.zeros(num_edges + 1, dtype=torch.int64, device=faces.device)
+    turns = uses.clone()
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        # the extra slot E takes the pairs of faces that repeat a vertex (no orientation)
+        edge = torch.where(repeated, num_edges, pair_edge[:, table[a][b]])
+        uses = uses.index_add(0, edge, torch.ones_like(edge))
+        turns = turns.index_add(0, edge, torch.where(faces[:, a] < faces[:, b], 1, -1))
+    uses, turns = uses[:num_edges], turns[:num_edges]
+    return not bool(((uses > 2) | ((uses == 2) & (turns != 0))).any())
