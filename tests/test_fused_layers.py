@@ -208,12 +208,12 @@ def test_float32_tanh_kernel_is_within_one_ulp() -> None:
             [0.0, -0.0, np.inf, -np.inf, np.nan, 9.05, 9.1, 9.2, 1e-45],
         ]
     ).astype(np.float32)
-    # dot_tanh(g, b) with g = [x | -0], b = [1 | 0] is tanh(x + -0) = tanh(x): its own tanh
+    # dot_tanh(g, b) with g = [x, -0], b = [1, 0] is tanh(x + -0) = tanh(x): its own tanh
     C = x.size
-    g = torch.full((1, 2 * C), -0.0)
-    g[0, :C] = torch.from_numpy(x)
-    b = torch.zeros(1, 2 * C)
-    b[0, :C] = 1.0
+    g = torch.full((1, 2, C), -0.0)
+    g[0, 0] = torch.from_numpy(x)
+    b = torch.zeros(1, 2, C)
+    b[0, 0] = 1.0
     out = numba_kernels.dot_tanh(g, b)[0].numpy()
     ref = np.tanh(x.astype(np.float64))
     finite = np.isfinite(ref)
@@ -226,45 +226,51 @@ def test_float32_tanh_kernel_is_within_one_ulp() -> None:
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-@pytest.mark.parametrize("V", [3, 2000])  # the second: the parallel kernels (V C > 2^16)
-def test_dot_tanh_kernels_agree_with_the_torch_ops(dtype: torch.dtype, V: int) -> None:
+@pytest.mark.parametrize("d", [1, 2, 3])
+@pytest.mark.parametrize("V", [3, 1000])  # the second: the parallel kernels (V d C > 2^16)
+def test_dot_tanh_kernels_agree_with_the_torch_ops(dtype: torch.dtype, d: int, V: int) -> None:
     import torchcotan.kernels.numba_cpu as numba_kernels
     import torchcotan.kernels.torch_ops as torch_kernels
 
     C = 40
-    g, b = (3.0 * torch.randn(V, 2 * C, dtype=dtype, generator=_gen(i)) for i in (1, 2))
+    a, b = (3.0 * torch.randn(V, d, C, dtype=dtype, generator=_gen(i)) for i in (1, 2))
     df = torch.randn(V, C, dtype=dtype, generator=_gen(3))
-    dg = torch.randn(V, 2 * C, dtype=dtype, generator=_gen(4))
+    dg = torch.randn(V, d, C, dtype=dtype, generator=_gen(4))
     threads = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        ours = numba_kernels.dot_tanh(g, b)
-        f = torch_kernels.dot_tanh(g, b)
-        grad_ours = numba_kernels.dot_tanh_grad(df, f, g)
+        ours = numba_kernels.dot_tanh(a, b)
+        f = torch_kernels.dot_tanh(a, b)
+        grad_ours = numba_kernels.dot_tanh_grad(df, f, b)
         add_ours = numba_kernels.dot_tanh_grad_add_(dg.clone(), df, f, b)
     finally:
         torch.set_num_threads(threads)
-    # (torch's addcmul may fuse the multiply-add: rounding-level differences)
-    tol = {"rtol": 3e-7, "atol": 1e-6} if dtype == torch.float32 else {"rtol": 1e-15, "atol": 1e-14}
+    # (torch's sum and addcmul may order or fuse differently: rounding-level differences)
+    tol = {"rtol": 3e-7, "atol": 2e-6} if dtype == torch.float32 else {"rtol": 1e-15, "atol": 1e-13}
     torch.testing.assert_close(ours, f, **tol)
-    torch.testing.assert_close(grad_ours, torch_kernels.dot_tanh_grad(df, f, g), **tol)
+    torch.testing.assert_close(grad_ours, torch_kernels.dot_tanh_grad(df, f, b), **tol)
     torch.testing.assert_close(add_ours, torch_kernels.dot_tanh_grad_add_(dg, df, f, b), **tol)
 
 
-def test_float32_fused_gradient_features_match_the_autograd_graph() -> None:
+@pytest.mark.parametrize("form", ["complex", "real", "real without rotations"])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_fused_gradient_features_match_the_autograd_graph(form: str, dtype: torch.dtype) -> None:
     torch.manual_seed(5)
-    fused = tc.nn.SpatialGradientFeatures(16)
-    plain = tc.nn.SpatialGradientFeatures(16, fused=False)
+    rotations = form != "real without rotations"
+    fused = tc.nn.SpatialGradientFeatures(16, with_rotations=rotations).to(dtype)
+    plain = tc.nn.SpatialGradientFeatures(16, with_rotations=rotations, fused=False).to(dtype)
     plain.load_state_dict(fused.state_dict())
-    g = torch.randn(500, 2, 16, generator=_gen(8))
+    d = 2 if form == "complex" else 3
+    g = torch.randn(500, d, 16, generator=_gen(8), dtype=dtype)
     results = []
     for layer in (fused, plain):
         gr = g.clone().requires_grad_(True)
-        out = layer(gr, True)
+        out = layer(gr, form == "complex")
         grads = torch.autograd.grad(out.sin().sum(), [gr, *layer.parameters()])
         results.append([out.detach(), *grads])
+    tol = {"rtol": 2e-5, "atol": 1e-5} if dtype == torch.float32 else {"rtol": 1e-12, "atol": 1e-12}
     for a, b in zip(*results, strict=True):
-        torch.testing.assert_close(a, b, rtol=2e-5, atol=1e-5)
+        torch.testing.assert_close(a, b, **tol)
 
 
 # ----------------------------------------------------------------------------- fused=False

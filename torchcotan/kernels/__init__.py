@@ -44,11 +44,12 @@ positions, nnz, tol)``                                      gradient operator, v
 ``relu_dropout_bits_(h, words)``                            h, in place: ReLU, then 0 where
                                                             bit i % 64 of words[i // 64] is
                                                             clear (h contiguous, words int64)
-``dot_tanh(g, b)``                                          (V, C): tanh(g[:, :C] b[:, :C] +
-                                                            g[:, C:] b[:, C:]), g, b (V, 2C)
-``dot_tanh_grad(df, f, g)``                                 (V, 2C): g (df (1 - f^2)) per half
-``dot_tanh_grad_add_(dg, df, f, b)``                        dg += b (df (1 - f^2)) per half, in
-                                                            place (dg contiguous)
+``dot_tanh(a, b)``                                          (V, C): tanh(sum_k a[:, k] b[:, k]),
+                                                            a, b (V, d, C)
+``dot_tanh_grad(df, f, b)``                                 (V, d, C): b (df (1 - f^2)), the
+                                                            gradient for a
+``dot_tanh_grad_add_(dg, df, f, b)``                        dg += b (df (1 - f^2)), in place
+                                                            (dg (V, d, C) contiguous)
 ==========================================================  ====================================
 
 and the constants ``TAKES`` (what it supports, for error messages) and ``FORK_SAFE``. Shapes:

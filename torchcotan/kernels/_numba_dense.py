@@ -62,39 +62,41 @@ def _tanh_of_float32(x):  # type: ignore[no-untyped-def]
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
-def dot_tanh_f32(g, b, f):  # type: ignore[no-untyped-def]
-    """``f[i, c] = tanh(g[i, c] b[i, c] + g[i, C + c] b[i, C + c])`` for float32 g, b (V, 2C)
-    and f (V, C): the products and sum in float32 as the torch ops, tanh within 0.9 ulp."""
-    V, C = f.shape
+def dot_tanh_f32(a, b, f):  # type: ignore[no-untyped-def]
+    """``f[i, c] = tanh(sum_k a[i, k, c] b[i, k, c])`` for float32 a, b (V, d, C) and f (V, C):
+    the products and sum in float32 as the torch ops, tanh within 0.9 ulp."""
+    V, d, C = a.shape
     for i in nb.prange(V):
         for c in range(C):
-            p = g[i, c] * b[i, c] + g[i, C + c] * b[i, C + c]
+            p = a[i, 0, c] * b[i, 0, c]
+            for k in range(1, d):
+                p += a[i, k, c] * b[i, k, c]
             f[i, c] = _tanh_of_float32(p)
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
-def dot_tanh_grad(df, f, g, q):  # type: ignore[no-untyped-def]
-    """``q[i, j C + c] = g[i, j C + c] d_ic`` (j = 0, 1) with ``d = df (1 - f^2)``, the
-    derivative of tanh at its value f: what ``dot_tanh`` gives b's gradient (and g's, with
-    ``dot_tanh_grad_add``). float32 or float64, in the dtype of the inputs."""
-    V, C = f.shape
+def dot_tanh_grad(df, f, b, q):  # type: ignore[no-untyped-def]
+    """``q[i, k, c] = b[i, k, c] t_ic`` with ``t = df (1 - f^2)``, the derivative of tanh at
+    its value f: the gradient ``dot_tanh`` gives a (and b, with a and b swapped). b, q (V, d, C),
+    df, f (V, C), float32 or float64, in the dtype of the inputs."""
+    V, d, C = b.shape
     one = np.float32(1.0)  # typed: a float64 literal would compute float32 in float64
     for i in nb.prange(V):
         for c in range(C):
             y = f[i, c]
-            d = df[i, c] * (one - y * y)
-            q[i, c] = g[i, c] * d
-            q[i, C + c] = g[i, C + c] * d
+            t = df[i, c] * (one - y * y)
+            for k in range(d):
+                q[i, k, c] = b[i, k, c] * t
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def dot_tanh_grad_add(dg, df, f, b):  # type: ignore[no-untyped-def]
-    """In place ``dg[i, j C + c] += b[i, j C + c] d_ic``, d as in ``dot_tanh_grad``."""
-    V, C = f.shape
+    """In place ``dg[i, k, c] += b[i, k, c] t_ic``, t as in ``dot_tanh_grad``."""
+    V, d, C = b.shape
     one = np.float32(1.0)
     for i in nb.prange(V):
         for c in range(C):
             y = f[i, c]
-            d = df[i, c] * (one - y * y)
-            dg[i, c] += b[i, c] * d
-            dg[i, C + c] += b[i, C + c] * d
+            t = df[i, c] * (one - y * y)
+            for k in range(d):
+                dg[i, k, c] += b[i, k, c] * t

@@ -333,24 +333,23 @@ def tangent_frames(normals: Tensor, used: Tensor) -> Tensor:
     return torch.from_numpy(frames).to(normals.dtype)
 
 
-def dot_tanh(g: Tensor, b: Tensor) -> Tensor:
-    if g.dtype != torch.float32:  # the kernel's tanh is float32's: float64 takes torch's
-        return torch_ops.dot_tanh(g, b)
-    V, C = g.shape[0], g.shape[1] // 2
-    f = torch.empty((V, C), dtype=g.dtype)
-    _dense(nbd.dot_tanh_f32, f.numel(), _np(g), _np(b), f.numpy())
+def dot_tanh(a: Tensor, b: Tensor) -> Tensor:
+    if a.dtype != torch.float32:  # the kernel's tanh is float32's: float64 takes torch's
+        return torch_ops.dot_tanh(a, b)
+    f = torch.empty((a.shape[0], a.shape[2]), dtype=a.dtype)
+    _dense(nbd.dot_tanh_f32, a.numel(), _np(a), _np(b), f.numpy())
     return f
 
 
-def dot_tanh_grad(df: Tensor, f: Tensor, g: Tensor) -> Tensor:
-    q = torch.empty(g.shape, dtype=g.dtype)
-    _dense(nbd.dot_tanh_grad, f.numel(), _np(df), _np(f), _np(g), q.numpy())
+def dot_tanh_grad(df: Tensor, f: Tensor, b: Tensor) -> Tensor:
+    q = torch.empty(b.shape, dtype=b.dtype)
+    _dense(nbd.dot_tanh_grad, b.numel(), _np(df), _np(f), _np(b), q.numpy())
     return q
 
 
 def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
     out = dg.numpy()  # dg is contiguous (checked by the caller): in place
-    _dense(nbd.dot_tanh_grad_add, f.numel(), out, _np(df), _np(f), _np(b))
+    _dense(nbd.dot_tanh_grad_add, b.numel(), out, _np(df), _np(f), _np(b))
     return dg
 
 

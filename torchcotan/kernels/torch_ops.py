@@ -373,23 +373,16 @@ def relu_dropout_bits_(h: Tensor, words: Tensor) -> Tensor:
     return h.clamp_min_(0.0).mul_(word_bits(words, h).view(h.shape).to(h.dtype))
 
 
-def dot_tanh(g: Tensor, b: Tensor) -> Tensor:
-    C = g.shape[1] // 2
-    f = g[:, :C] * b[:, :C]
-    return f.addcmul_(g[:, C:], b[:, C:]).tanh_()
+def dot_tanh(a: Tensor, b: Tensor) -> Tensor:
+    return (a * b).sum(1).tanh_()
 
 
-def dot_tanh_grad(df: Tensor, f: Tensor, g: Tensor) -> Tensor:
-    V, C = f.shape
-    d = torch.ops.aten.tanh_backward(df, f)[:, None]
-    return (g.view(V, 2, C) * d).view(V, 2 * C)
+def dot_tanh_grad(df: Tensor, f: Tensor, b: Tensor) -> Tensor:
+    return b * torch.ops.aten.tanh_backward(df, f)[:, None]
 
 
 def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
-    V, C = f.shape
-    d = torch.ops.aten.tanh_backward(df, f)[:, None]
-    dg.view(V, 2, C).addcmul_(b.view(V, 2, C), d)
-    return dg
+    return dg.addcmul_(b, torch.ops.aten.tanh_backward(df, f)[:, None])
 
 
 def surface_normal_sums(verts: Tensor, faces: Tensor, sign: Tensor) -> tuple[Tensor, Tensor]:

@@ -64,7 +64,7 @@ class DiffusionNetBlock(nn.Module):
         with_gradient_features: add the spatial gradient features (needs ``ops.grad_values``,
             built by ``compute_operators`` by default).
         with_gradient_rotations: their complex (rotating) form, see ``SpatialGradientFeatures``.
-        fused: run the MLP (and the complex gradient features) as hand-written autograd
+        fused: run the MLP (and the gradient features) as hand-written autograd
             Functions (``nn._mlp.mini_mlp``): the same computation with fewer passes over
             memory, differentiable once and not under ``torch.func`` transforms. False runs
             the autograd graph of the same layers (double backward; ``vmap`` with spectral

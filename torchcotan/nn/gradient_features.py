@@ -33,7 +33,7 @@ class SpatialGradientFeatures(nn.Module):
     Args:
         channels: C.
         with_rotations: learn ``A_im`` too (DiffusionNet's default).
-        fused: run the complex form as one hand-written autograd Function (fewer passes over
+        fused: run either form as one hand-written autograd Function (fewer passes over
             memory; differentiable once, no ``torch.func`` transforms); False, or an enabled
             autocast, takes the autograd graph of the same expression.
     """
@@ -65,6 +65,10 @@ class SpatialGradientFeatures(nn.Module):
                 return out
             b = g2 @ _complex_weight(self.A_re.weight, A_im)
             return torch.tanh((g2 * b).view(V, 2, C).sum(1))
+        if getattr(self, "fused", True) and not torch.is_autocast_enabled(grads.device.type):
+            A_im = None if self.A_im is None else self.A_im.weight
+            real: Tensor = _RealFeatures.apply(grads.contiguous(), self.A_re.weight, A_im)
+            return real
         g = grads.reshape(V * d, C)
         if self.A_im is None:
             a, b = g @ self.A_re.weight.T, g
@@ -104,10 +108,11 @@ class _ComplexFeatures(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx: FunctionCtx, g: Tensor, A_re: Tensor, A_im: Tensor | None) -> Tensor:
+        V, C = g.shape[0], A_re.shape[0]
         W = _complex_weight(A_re, A_im)
         b = g @ W
         kernels = _kernels(g)
-        f = kernels.dot_tanh(g, b)
+        f = kernels.dot_tanh(g.view(V, 2, C), b.view(V, 2, C))
         ctx.save_for_backward(g, b, f, W)
         ctx.kernels = kernels  # type: ignore[attr-defined]
         return f
@@ -116,16 +121,59 @@ class _ComplexFeatures(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         g, b, f, W = ctx.saved_tensors
-        C = f.shape[1]
+        V, C = f.shape
         kernels = ctx.kernels
         df = df.contiguous()
-        q = kernels.dot_tanh_grad(df, f, g)  # d(features)/d(b), per component
+        # d(features)/d(b), per component
+        q = kernels.dot_tanh_grad(df, f, g.view(V, 2, C)).view(V, 2 * C)
         dg = None
         if ctx.needs_input_grad[0]:
-            dg = kernels.dot_tanh_grad_add_(q @ W.T, df, f, b)
+            dg = q @ W.T
+            kernels.dot_tanh_grad_add_(dg.view(V, 2, C), df, f, b.view(V, 2, C))
         dA_re = dA_im = None
         if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
             dW = g.T @ q
             dA_re = (dW[:C, :C] + dW[C:, C:]).T
             dA_im = (dW[:C, C:] - dW[C:, :C]).T if ctx.needs_input_grad[2] else None
         return dg, dA_re if ctx.needs_input_grad[1] else None, dA_im
+
+
+class _RealFeatures(torch.autograd.Function):
+    """f = tanh(sum_k a_k * b_k) over the d components of g (V, d, C), with a = g A_re^T and
+    b = g A_im^T (b = g without A_im): one pass of the backend's ``dot_tanh`` forward and two
+    or three backward, the products as in the autograd graph, which runs about three times the
+    elementwise passes (products, the sum over d, tanh and their backward)."""
+
+    @staticmethod
+    def forward(ctx: FunctionCtx, g: Tensor, A_re: Tensor, A_im: Tensor | None) -> Tensor:
+        V, d, C = g.shape
+        g2 = g.view(V * d, C)
+        a = (g2 @ A_re.T).view(V, d, C)
+        b = g if A_im is None else (g2 @ A_im.T).view(V, d, C)
+        kernels = _kernels(g)
+        f = kernels.dot_tanh(a, b)
+        ctx.save_for_backward(g, a, b, f, A_re, A_im)
+        ctx.kernels = kernels  # type: ignore[attr-defined]
+        return f
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
+        g, a, b, f, A_re, A_im = ctx.saved_tensors
+        V, d, C = g.shape
+        kernels = ctx.kernels
+        df = df.contiguous()
+        g2 = g.view(V * d, C)
+        da = kernels.dot_tanh_grad(df, f, b).view(V * d, C)  # d(features)/d(a)
+        db = None if A_im is None else kernels.dot_tanh_grad(df, f, a).view(V * d, C)
+        dg = None
+        if ctx.needs_input_grad[0]:
+            dg = da @ A_re
+            if db is None:  # b = g: the direct term too, a t
+                kernels.dot_tanh_grad_add_(dg.view(V, d, C), df, f, a)
+            else:
+                dg.addmm_(db, A_im)
+            dg = dg.view(V, d, C)
+        dA_re = da.T @ g2 if ctx.needs_input_grad[1] else None
+        dA_im = db.T @ g2 if db is not None and ctx.needs_input_grad[2] else None
+        return dg, dA_re, dA_im
