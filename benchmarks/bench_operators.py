@@ -299,7 +299,10 @@ def main() -> None:
         for make in (surface_of_size, tets_of_size):
             mesh = make(n)
             groups.append((mesh[0], [mesh]))
-    _ours(*groups[0][1][0][1:], 8)  # compile and warm up outside the timings
+    # load the compiled kernels of every path the timings take (dense, ARPACK, block solver)
+    # and warm up outside them: the first call in a process pays for that once (--first-call)
+    for k in (8, *ks):
+        _ours(*groups[0][1][0][1:], k)
     baseline_operators(*groups[0][1][0][1:], 8)
     print(
         f"{'meshes':<16} {'n':>4} {'verts':>7} {'k':>4}  {'scipy s':>9} {'ours s':>9}  "

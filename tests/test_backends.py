@@ -177,3 +177,25 @@ def test_surface_frames_and_winding_check_agree_across_backends() -> None:
         gram = F @ F.transpose(1, 2)
         torch.testing.assert_close(gram, torch.eye(2, dtype=F.dtype).expand_as(gram))
     assert torch.equal(F[-1], torch.eye(2, 3, dtype=F.dtype))  # the unused vertex
+
+
+def test_frames_where_normals_cancel_to_rounding_take_a_fixed_sign() -> None:
+    # 40 separate triangles, each listed twice with opposite winding from another first vertex:
+    # (a, b, c) and (b, a, c), whose computed normals differ in rounding, so that their sum is
+    # rounding of either sign. Its sign must not decide N: the axis (the face's normal, up to
+    # sign) gets its largest component positive, on both backends
+    gen = torch.Generator().manual_seed(3)
+    verts = torch.rand(120, 3, dtype=torch.float64, generator=gen)
+    tri = torch.arange(120).reshape(40, 3)
+    faces = torch.cat([tri, tri[:, [1, 0, 2]]])
+    mesh = tc.SimplexMesh(faces, 120)
+    e = verts[tri[:, 1:]] - verts[tri[:, :1]]
+    true = torch.linalg.cross(e[:, 0], e[:, 1])
+    true = true / true.norm(dim=1, keepdim=True)
+    for backend in ("numba", "torch"):
+        with tc.use_backend(backend):
+            F = vertex_frames(verts, mesh)
+        N = torch.linalg.cross(F[:, 0], F[:, 1])  # (V, 3), e_1 x e_2
+        expect = true.repeat_interleave(3, 0)
+        expect = expect * expect.gather(1, expect.abs().argmax(1, keepdim=True)).sign()
+        torch.testing.assert_close(N, expect, rtol=0, atol=1e-12)

@@ -587,6 +587,13 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
         U = _upper(form)
         assert U.format == "csc" and U.has_sorted_indices
         np.testing.assert_array_equal(U.toarray(), np.triu(A.toarray()))
+    # duplicate entries are summed (QDLDL keeps the last); the caller's arrays are not touched
+    twice = scipy.sparse.csr_matrix(([1.0, 1.0, 3.0], [0, 0, 1], [0, 2, 3]), shape=(2, 2))
+    np.testing.assert_allclose(LDLFactor(twice).solve_numpy(np.array([2.0, 3.0])), [1.0, 1.0])
+    unsorted = scipy.sparse.csr_matrix(([3.0, 1.0, 2.0], [1, 0, 0], [0, 2, 3]), shape=(2, 2))
+    before_data = unsorted.data.copy()
+    _upper(unsorted)
+    np.testing.assert_array_equal(unsorted.data, before_data)
     # the count by a refactorisation in F's analysis (same pattern), then F's solves again
     before = F.solve_numpy(B)
     assert F.inertia_of(L - tau * M) == i + 1

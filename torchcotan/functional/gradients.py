@@ -124,7 +124,9 @@ def vertex_frames(verts: Tensor, simplices: Tensor | SimplexMesh) -> Tensor:
       change nothing (faces that repeat a vertex take no part). Where the sum still cancels
       (below 1e-3 of the total: a cone-like vertex) and along the seam of a non-orientable
       component (a Moebius strip, oriented along a spanning tree), N is the principal axis of
-      the face normals instead, turned to the side of the sum. A mesh given with every face
+      the face normals instead, turned to the side of the sum (where the sum is rounding, as at
+      a face doubled with the opposite winding, it has no side: the axis's largest component
+      is made positive). A mesh given with every face
       reversed gets N reversed (its frames are mirrored: the complex gradient features see a
       reflection). e_1 is the x axis projected onto the tangent plane (the y axis when N is
       within 25 degrees of x), as in DiffusionNet.

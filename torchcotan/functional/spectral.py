@@ -138,6 +138,9 @@ def laplacian_eigs(
         ValueError: k out of range; ``NotPositiveDefiniteError`` (a ValueError) naming the
             vertices of the needles when no shifted matrix factors and the mesh is too large
             to solve densely.
+        torchcotan.linalg.NotConvergedError: (a RuntimeError) no solver found the k smallest
+            pairs for certain (copies of a multiple eigenvalue unconfirmed) and the mesh is too
+            large to solve densely.
     """
     check_mass_kind(kind)
     mesh = as_mesh(verts, simplices)

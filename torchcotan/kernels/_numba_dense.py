@@ -68,7 +68,9 @@ def dot_tanh_f32(a, b, f):  # type: ignore[no-untyped-def]
     V, d, C = a.shape
     for i in nb.prange(V):
         for c in range(C):
-            p = a[i, 0, c] * b[i, 0, c]
+            p = np.float32(0.0)  # typed: the sum stays float32 (d = 0: tanh(0))
+            if d:
+                p = a[i, 0, c] * b[i, 0, c]  # the first term, not 0 + it: -0.0 stays
             for k in range(1, d):
                 p += a[i, k, c] * b[i, k, c]
             f[i, c] = _tanh_of_float32(p)

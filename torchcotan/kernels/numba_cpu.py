@@ -348,7 +348,7 @@ def dot_tanh_grad(df: Tensor, f: Tensor, b: Tensor) -> Tensor:
 
 
 def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
-    out = dg.numpy()  # dg is contiguous (checked by the caller): in place
+    out = dg.numpy()  # in place (a strided view writes through too)
     _dense(nbd.dot_tanh_grad_add, b.numel(), out, _np(df), _np(f), _np(b))
     return dg
 

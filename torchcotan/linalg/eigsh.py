@@ -300,8 +300,9 @@ def _shift_invert(
         )
         return evals, evecs, "block"
     except NotConvergedError as err:
-        notes.append(f"block solver: {err}: arpack")
+        notes.append(f"block solver: {err}")
     if not arpack_first:  # not run yet (a rerun would fail the same way)
+        notes.append("arpack")
         try:
             evals, evecs, ok = _arpack_checked(L, M, k, sigma, solve, notes)
         except sla.ArpackError as err:  # ArpackNoConvergence included

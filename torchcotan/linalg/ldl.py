@@ -34,9 +34,8 @@ def _upper(A: Any) -> Any:
     and 0.5 ms less in its factorisation, at 1,500 vertices)."""
     import scipy.sparse as sp
 
-    A = sp.csr_matrix(A, dtype=np.float64)
-    if not A.has_sorted_indices:
-        A.sort_indices()
+    A = sp.csr_matrix(A, dtype=np.float64, copy=True)  # the caller's arrays stay as they are
+    A.sum_duplicates()  # canonical: sorted, duplicates summed (QDLDL would keep only the last)
     n = A.shape[0]
     row = np.repeat(np.arange(n, dtype=A.indices.dtype), np.diff(A.indptr))
     keep = A.indices <= row
@@ -108,10 +107,9 @@ class LDLFactor:
         if not same:
             return LDLFactor(B).negative_pivots()
         self._stale = True
-        try:
-            self._solver.update(U, upper=True)
-        except RuntimeError as err:
-            raise ZeroPivotError(f"LDL^T factorisation failed: {err}") from None
+        # qdldl's update does not raise (a zero pivot leaves D with zeros): the pattern check
+        # above and the pivot check of _read_pivots carry the safety
+        self._solver.update(U, upper=True)
         return int(np.count_nonzero(self._read_pivots(U, False) < 0))
 
     def solve_numpy(self, b: np.ndarray) -> np.ndarray:
