@@ -152,14 +152,15 @@ class _RealFeatures(torch.autograd.Function):
         b = g if A_im is None else (g2 @ A_im.T).view(V, d, C)
         kernels = _kernels(g)
         f = kernels.dot_tanh(a, b)
-        ctx.save_for_backward(g, a, b, f, A_re, A_im)
+        ctx.save_for_backward(g, a, b, f, A_re, *(() if A_im is None else (A_im,)))
         ctx.kernels = kernels  # type: ignore[attr-defined]
         return f
 
     @staticmethod
     @once_differentiable
     def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
-        g, a, b, f, A_re, A_im = ctx.saved_tensors
+        g, a, b, f, A_re, *rest = ctx.saved_tensors
+        A_im = rest[0] if rest else None
         V, d, C = g.shape
         kernels = ctx.kernels
         df = df.contiguous()
