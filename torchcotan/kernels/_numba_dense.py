@@ -64,31 +64,35 @@ def _tanh_of_float32(x):  # type: ignore[no-untyped-def]
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def dot_tanh_f32(a, b, f):  # type: ignore[no-untyped-def]
     """``f[i, c] = tanh(sum_k a[i, k, c] b[i, k, c])`` for float32 a, b (V, d, C) and f (V, C):
-    the products and sum in float32 as the torch ops, tanh within 0.9 ulp."""
+    the products and sum in float32 as the torch ops, tanh within 0.9 ulp. (Every inner loop
+    runs over c, so that it vectorises.)"""
     V, d, C = a.shape
     for i in nb.prange(V):
+        if d == 0:
+            f[i, :] = 0.0
+            continue
+        for c in range(C):  # the first term, not 0 + it: -0.0 stays
+            f[i, c] = a[i, 0, c] * b[i, 0, c]
+        for k in range(1, d):
+            for c in range(C):
+                f[i, c] += a[i, k, c] * b[i, k, c]
         for c in range(C):
-            p = np.float32(0.0)  # typed: the sum stays float32 (d = 0: tanh(0))
-            if d:
-                p = a[i, 0, c] * b[i, 0, c]  # the first term, not 0 + it: -0.0 stays
-            for k in range(1, d):
-                p += a[i, k, c] * b[i, k, c]
-            f[i, c] = _tanh_of_float32(p)
+            f[i, c] = _tanh_of_float32(f[i, c])
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
 def dot_tanh_grad(df, f, b, q):  # type: ignore[no-untyped-def]
     """``q[i, k, c] = b[i, k, c] t_ic`` with ``t = df (1 - f^2)``, the derivative of tanh at
     its value f: the gradient ``dot_tanh`` gives a (and b, with a and b swapped). b, q (V, d, C),
-    df, f (V, C), float32 or float64, in the dtype of the inputs."""
+    df, f (V, C), float32 or float64, in the dtype of the inputs. (t is recomputed for every
+    k, so that the inner loops run over c and vectorise.)"""
     V, d, C = b.shape
     one = np.float32(1.0)  # typed: a float64 literal would compute float32 in float64
     for i in nb.prange(V):
-        for c in range(C):
-            y = f[i, c]
-            t = df[i, c] * (one - y * y)
-            for k in range(d):
-                q[i, k, c] = b[i, k, c] * t
+        for k in range(d):
+            for c in range(C):
+                y = f[i, c]
+                q[i, k, c] = b[i, k, c] * (df[i, c] * (one - y * y))
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
@@ -97,8 +101,7 @@ def dot_tanh_grad_add(dg, df, f, b):  # type: ignore[no-untyped-def]
     V, d, C = b.shape
     one = np.float32(1.0)
     for i in nb.prange(V):
-        for c in range(C):
-            y = f[i, c]
-            t = df[i, c] * (one - y * y)
-            for k in range(d):
-                dg[i, k, c] += b[i, k, c] * t
+        for k in range(d):
+            for c in range(C):
+                y = f[i, c]
+                dg[i, k, c] += b[i, k, c] * (df[i, c] * (one - y * y))
