@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 
 import numba as nb
-import numpy as np
 
 
 @nb.njit(cache=True, nogil=True, error_model="numpy")
@@ -68,22 +67,3 @@ def tangent_frames(normals, used, frames):  # type: ignore[no-untyped-def]
         frames[v, 1, 0] = ny * ez - nz * ey
         frames[v, 1, 1] = nz * ex - nx * ez
         frames[v, 1, 2] = nx * ey - ny * ex
-
-
-@nb.njit(cache=True, nogil=True, error_model="numpy")
-def consistently_wound(faces, pair_edge, columns, num_edges):  # type: ignore[no-untyped-def]
-    """Whether every edge has at most two faces and two faces that share one traverse it in
-    opposite directions. ``pair_edge[f, columns[j]]`` is the edge of face f from its vertex j to
-    vertex j + 1 (mod 3); faces that repeat a vertex do not count."""
-    uses = np.zeros(num_edges, dtype=np.int64)
-    turns = np.zeros(num_edges, dtype=np.int64)  # +1 traversed low -> high, -1 high -> low
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        if a in (b, c) or b == c:
-            continue
-        for j in range(3):
-            p, q = faces[f, j], faces[f, (j + 1) % 3]
-            e = pair_edge[f, columns[j]]
-            uses[e] += 1
-            turns[e] += 1 if p < q else -1
-    return not np.any((uses > 2) | ((uses == 2) & (turns != 0)))
