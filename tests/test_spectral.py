@@ -375,6 +375,18 @@ def test_sparse_path_uses_the_block_solver_and_falls_back_to_arpack(
     np.testing.assert_allclose(evecs.numpy().T @ M @ evecs.numpy(), np.eye(k), atol=1e-8)
 
 
+def _arpack_missing_a_pair(monkeypatch: pytest.MonkeyPatch) -> None:
+    """ARPACK that drops its 6th pair, as it misses copies of multiple eigenvalues."""
+    real = eigsh.arpack_eigsh
+
+    def missing_one(*args: object) -> tuple[np.ndarray, np.ndarray]:
+        evals, evecs = real(*args)  # type: ignore[arg-type]
+        keep = np.arange(evals.size) != 5
+        return evals[keep], evecs[:, keep]
+
+    monkeypatch.setattr(eigsh, "arpack_eigsh", missing_one)
+
+
 def test_small_k_runs_arpack_checked_by_inertia(monkeypatch: pytest.MonkeyPatch) -> None:
     verts, faces = load("spot.obj")
     L = dense(tc.cotan_laplacian(verts, faces))
@@ -385,14 +397,7 @@ def test_small_k_runs_arpack_checked_by_inertia(monkeypatch: pytest.MonkeyPatch)
     np.testing.assert_allclose(pairs.evals.numpy(), ref, rtol=1e-10, atol=1e-10)
     # an ARPACK that missed a copy of an eigenvalue (as it does on symmetric meshes): the
     # inertia count exceeds the pairs found, and the block solver gives the right ones
-    real = eigsh.arpack_eigsh
-
-    def missing_one(*args: object) -> tuple[np.ndarray, np.ndarray]:
-        evals, evecs = real(*args)  # type: ignore[arg-type]
-        keep = np.arange(evals.size) != 5
-        return evals[keep], evecs[:, keep]
-
-    monkeypatch.setattr(eigsh, "arpack_eigsh", missing_one)
+    _arpack_missing_a_pair(monkeypatch)
     pairs = tc.laplacian_eigs(verts, faces, k=12)
     assert pairs.info.method == "block"
     assert any("inertia check" in note for note in pairs.info.notes)
@@ -649,14 +654,7 @@ def test_no_certain_spectrum_above_the_dense_limit_raises(monkeypatch: pytest.Mo
     monkeypatch.setattr(eigsh, "DENSE_FALLBACK_LIMIT", 0)
     verts, faces = _sphere(4)
     k = eigsh.ARPACK_MAX_KN // verts.shape[0] + 1
-    real = eigsh.arpack_eigsh
-
-    def missing_one(*args: object) -> tuple[np.ndarray, np.ndarray]:
-        evals, evecs = real(*args)  # type: ignore[arg-type]
-        keep = np.arange(evals.size) != 5
-        return evals[keep], evecs[:, keep]
-
-    monkeypatch.setattr(eigsh, "arpack_eigsh", missing_one)
+    _arpack_missing_a_pair(monkeypatch)
     with pytest.raises(tc.linalg.NotConvergedError, match=r"too large for the dense fallback"):
         tc.laplacian_eigs(verts, faces, k=k)
 
