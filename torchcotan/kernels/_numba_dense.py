@@ -32,7 +32,7 @@ def relu_dropout_bits(h, words):  # type: ignore[no-untyped-def]
 # tanh(x) ~ x P(x^2) / Q(x^2) on |x| <= 9.1 (beyond, float32 tanh is +-1): a rational fit of
 # the relative error (2.4e-8 at most, evaluated in float64), so that the float32 result is
 # within 0.9 ulp of tanh (measured on 4.4 million float32 values in [-12, 12] and down to
-# 1e-38); 10x faster than torch's float32 tanh on AVX2 (0.3 against 3.4 ns per entry).
+# 1e-38); 3-10x faster than torch's float32 tanh on AVX2 (0.3-1 against 3.4 ns per entry).
 _P1, _P2, _P3, _P4 = (
     0.13377490519736618,
     0.0034912792957854104,

@@ -92,7 +92,7 @@ def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
 
 def _kernels(g: Tensor) -> Any:
     """The backend module for the elementwise passes (``dot_tanh``...): the numba kernels on
-    the CPU, where a float32 tanh is 10x faster than torch's on AVX2; the torch ops where a
+    the CPU, where the float32 tanh is 3-10x faster than torch's on AVX2; the torch ops where a
     backend forced by ``use_backend`` cannot take g."""
     try:
         return _backend.select(g)
