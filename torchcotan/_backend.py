@@ -93,3 +93,12 @@ def select(t: torch.Tensor) -> ModuleType:
     if not module.supports(t):
         raise ValueError(f"the {name} backend takes {module.TAKES}, got {t.dtype} on {t.device}")
     return module
+
+
+def select_or_torch(t: torch.Tensor) -> ModuleType:
+    """``select(t)``, or the torch backend where a backend forced by ``use_backend`` cannot take
+    t (for optional fused kernels whose torch ops compute the same thing)."""
+    try:
+        return select(t)
+    except ValueError:
+        return _module("torch")

@@ -184,9 +184,10 @@ def _surface_frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     kernels = select(x)
     sign = torch.ones(s.shape[0], dtype=x.dtype, device=dev)
     seam = torch.zeros(V, dtype=torch.bool, device=dev)
+    normal: Tensor | None = None  # the faces' normals, where the torch code below needs them
     if not _consistently_oriented(mesh):  # orient first: the sum then cancels only at seams
-        E = x[s[:, 1:]] - x[s[:, :1]]
-        o = orient(s, weights=torch.linalg.cross(E[:, 0], E[:, 1]).norm(dim=1))
+        normal = _face_normals(x, s)
+        o = orient(s, weights=normal.norm(dim=1))
         sign = torch.where(o.flips, -1.0, 1.0).to(x.dtype)
         seam[o.facets.faces[o.conflicts & (o.facets.counts == 2)].reshape(-1)] = True
     summed, total = kernels.surface_normal_sums(x, s, sign)  # |normal| = 2 area
@@ -194,9 +195,8 @@ def _surface_frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     bad = ~(length[:, 0] > 1e-3 * total) | seam
     N = summed / length.clamp_min(1e-300)
     if bool(bad.any()):  # the principal axis of the faces around them
-        E = x[s[:, 1:]] - x[s[:, :1]]
-        normal = sign[:, None] * torch.linalg.cross(E[:, 0], E[:, 1])
-        unit = normal / normal.norm(dim=1, keepdim=True).clamp_min(1e-300)
+        oriented = sign[:, None] * (_face_normals(x, s) if normal is None else normal)
+        unit = oriented / oriented.norm(dim=1, keepdim=True).clamp_min(1e-300)
         vol = mesh._volumes(x[None])[0].to(x.dtype)
         # a sum at the rounding level of its terms has no side (its sign differs between
         # kernels that round differently): the axis's own sign there
@@ -205,6 +205,12 @@ def _surface_frames(x: Tensor, mesh: SimplexMesh) -> Tensor:
     used = torch.zeros(V, dtype=torch.bool, device=dev)
     used[s.reshape(-1)] = True
     return kernels.tangent_frames(N.contiguous(), used)
+
+
+def _face_normals(x: Tensor, faces: Tensor) -> Tensor:
+    """(S, 3) ``(p_1 - p_0) x (p_2 - p_0)`` of every triangle (twice its area)."""
+    E = x[faces[:, 1:]] - x[faces[:, :1]]
+    return torch.linalg.cross(E[:, 0], E[:, 1])
 
 
 def _principal_where(

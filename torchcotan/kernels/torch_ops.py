@@ -385,15 +385,18 @@ def dot_tanh_grad_add_(dg: Tensor, df: Tensor, f: Tensor, b: Tensor) -> Tensor:
     return dg.addcmul_(b, torch.ops.aten.tanh_backward(df, f)[:, None])
 
 
+def _repeats_a_vertex(faces: Tensor) -> Tensor:
+    """(S,) whether each triangle lists a vertex twice (per-column ops: no gathers)."""
+    f0, f1, f2 = faces.unbind(1)
+    return (f0 == f1) | (f1 == f2) | (f0 == f2)
+
+
 def surface_normal_sums(verts: Tensor, faces: Tensor, sign: Tensor) -> tuple[Tensor, Tensor]:
     flat = faces.reshape(-1)
     E = verts[faces[:, 1:]] - verts[faces[:, :1]]
     normal = torch.linalg.cross(E[:, 0], E[:, 1])
     # a face that repeats a vertex adds nothing (u x u is rounding where the product fuses)
-    repeated = (
-        (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    )
-    normal = torch.where(repeated[:, None], 0.0, normal)
+    normal = torch.where(_repeats_a_vertex(faces)[:, None], 0.0, normal)
     V = verts.shape[0]
     summed = verts.new_zeros((V, 3)).index_add(
         0, flat, (sign[:, None] * normal).repeat_interleave(3, 0)
@@ -420,9 +423,8 @@ def consistently_wound(faces: Tensor, pair_edge: Tensor, num_edges: int) -> bool
     forward = {(0, 1): f0 < f1, (1, 2): f1 < f2, (2, 0): f2 < f0}
     order = sorted(forward, key=lambda ab: table[ab[0]][ab[1]])
     turn = torch.where(torch.stack([forward[ab] for ab in order], 1), 1, -1).reshape(-1)
-    repeated = ((f0 == f1) | (f1 == f2) | (f0 == f2))[:, None]
     # the extra slot E takes the pairs of faces that repeat a vertex (no orientation)
-    edge = torch.where(repeated, num_edges, pair_edge).reshape(-1)
+    edge = torch.where(_repeats_a_vertex(faces)[:, None], num_edges, pair_edge).reshape(-1)
     uses = torch.bincount(edge, minlength=num_edges + 1)[:num_edges]
     turns = torch.zeros(num_edges + 1, dtype=torch.int64, device=faces.device)
     turns = turns.index_add_(0, edge, turn)[:num_edges]

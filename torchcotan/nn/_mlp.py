@@ -71,10 +71,7 @@ def relu_dropout_(h: Tensor, p: float) -> Tensor:
     if p == 0.0:
         return h.clamp_min_(0.0)
     if p == 0.5 and h.is_contiguous() and h.element_size() in WORD_INTS:
-        try:
-            kernels = _backend.select(h)
-        except ValueError:  # a backend forced by use_backend that cannot take h: the torch ops
-            return h.clamp_min_(0.0).mul_(dropout_keep(h, p))
+        kernels = _backend.select_or_torch(h)
         return kernels.relu_dropout_bits_(h, random_words(h.numel(), h.device))
     return h.clamp_min_(0.0).mul_(dropout_keep(h, p))
 

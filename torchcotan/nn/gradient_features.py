@@ -10,7 +10,6 @@ from torch import Tensor, nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .. import _backend
-from ..kernels import torch_ops
 
 
 class SpatialGradientFeatures(nn.Module):
@@ -90,20 +89,11 @@ def _complex_weight(A_re: Tensor, A_im: Tensor | None) -> Tensor:
     return torch.cat([torch.cat([Wr, Wi], 1), torch.cat([-Wi, Wr], 1)], 0)
 
 
-def _kernels(g: Tensor) -> Any:
-    """The backend module for the elementwise passes (``dot_tanh``...): the numba kernels on
-    the CPU, where the float32 tanh is 3-10x faster than torch's on AVX2; the torch ops where a
-    backend forced by ``use_backend`` cannot take g."""
-    try:
-        return _backend.select(g)
-    except ValueError:
-        return torch_ops
-
-
 class _ComplexFeatures(torch.autograd.Function):
     """f = tanh(g_x * b_x + g_y * b_y) with [b_x | b_y] = [g_x | g_y] W: one (V, 2C) x (2C, 2C)
     product forward and two backward, with one elementwise pass forward and two backward (the
-    backend's ``dot_tanh`` kernels), where the autograd graph of the same expression runs four
+    backend's ``dot_tanh`` kernels: numba's on the CPU, whose float32 tanh is 3-10x faster than
+    torch's on AVX2), where the autograd graph of the same expression runs four
     (V, C) x (C, C) products forward (eight backward) and about six times the passes."""
 
     @staticmethod
@@ -111,7 +101,7 @@ class _ComplexFeatures(torch.autograd.Function):
         V, C = g.shape[0], A_re.shape[0]
         W = _complex_weight(A_re, A_im)
         b = g @ W
-        kernels = _kernels(g)
+        kernels = _backend.select_or_torch(g)
         f = kernels.dot_tanh(g.view(V, 2, C), b.view(V, 2, C))
         ctx.save_for_backward(g, b, f, W)
         ctx.kernels = kernels  # type: ignore[attr-defined]
@@ -150,7 +140,7 @@ class _RealFeatures(torch.autograd.Function):
         g2 = g.view(V * d, C)
         a = (g2 @ A_re.T).view(V, d, C)
         b = g if A_im is None else (g2 @ A_im.T).view(V, d, C)
-        kernels = _kernels(g)
+        kernels = _backend.select_or_torch(g)
         f = kernels.dot_tanh(a, b)
         ctx.save_for_backward(g, a, b, f, A_re, *(() if A_im is None else (A_im,)))
         ctx.kernels = kernels  # type: ignore[attr-defined]
