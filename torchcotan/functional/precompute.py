@@ -19,7 +19,7 @@ from ..operators import Operators
 from ..simplex_mesh import SimplexMesh
 from .gradients import _frames, vertex_gradient_values
 from .robust import intrinsic_mollification, robust_laplacian
-from .spectral import laplacian_eigs, pattern_eigs
+from .spectral import pattern_eigs
 
 _CACHE_VERSION = "torchcotan-operators-5"
 SMALL_MESH = 50_000  # simplices below which compute_operators runs torch on one thread
@@ -143,28 +143,35 @@ def compute_operators(
     mass_values = None
     with torch.no_grad(), _one_thread_below(int(simplices.shape[0])):
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
+        mesh.check_verts(verts)
+        if k > mesh.num_verts:
+            raise ValueError(
+                f"k must be at most the number of vertices ({mesh.num_verts}), got {k}"
+            )
+        # every operator is built in float64 whatever the input, then rounded to verts' dtype:
+        # the solve needs it (see laplacian_eigs), and one assembly serves the solve and the
+        # stored operators
+        work = verts if verts.dtype == torch.float64 else verts.to(torch.float64)
         if robust:
-            pattern, L_values, mass = _robust_operators(verts, mesh)
-            work = L_values.to(torch.float64)
-            pairs = pattern_eigs(pattern, work, pattern.diagonal_values(mass.to(torch.float64)), k)
-            evals, evecs = pairs.evals.to(verts.dtype), pairs.evecs.to(verts.dtype)
+            pattern, L_values, mass = _robust_operators(work, mesh)
         else:
             pattern = mesh.pattern
+            L_values, mass = mesh.operator_values(work, kind)
             # voronoi: its diagonal is the one to project with; full: the matrix, and as mass
             # its row sums (the lumped masses)
-            L_values, mass = mesh.operator_values(verts, kind)
             if kind == "full":
                 mass_values = mass
                 mass = pattern.matvec(mass, mass.new_ones(mesh.num_verts))
-            if verts.dtype == torch.float64 and kind == "lumped":  # already what the solve takes
-                diag = pattern.diagonal_values(mass)
-                evals, evecs = pattern_eigs(pattern, L_values, diag, k)[:2]
-            else:
-                evals, evecs = laplacian_eigs(verts, mesh, k, kind=kind)[:2]
+        M = mass_values if mass_values is not None else pattern.diagonal_values(mass)
+        evals, evecs = pattern_eigs(pattern, L_values, M, k)[:2]
+        L_values, mass = L_values.to(verts.dtype), mass.to(verts.dtype)
+        evals, evecs = evals.to(verts.dtype), evecs.to(verts.dtype)
+        if mass_values is not None:
+            mass_values = mass_values.to(verts.dtype)
         grad = frames = None
         if gradients:
-            frames = _frames(verts.detach().to(torch.float64), mesh)
-            grad = vertex_gradient_values(verts, mesh, frames=frames)
+            frames = _frames(work, mesh)
+            grad = vertex_gradient_values(work, mesh, frames=frames).to(verts.dtype)
             if pattern is not mesh.pattern:
                 grad = torch.stack([mesh.pattern.transfer(g, pattern) for g in grad])
             frames = frames.to(verts.dtype)

@@ -10,31 +10,50 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+# Compile time: numba compiles every numpy helper a kernel calls (np.zeros, np.full, np.cumsum,
+# min, max, .copy(), reshape) along with it, 0.05-0.25 s each in a fresh environment. The
+# kernels a first call needs therefore allocate with np.empty only and write the rest as loops,
+# which halves their compile time (measured on _bucket_pairs: 1.3-1.8 s -> 0.8-1.3 s).
+
+
+@nb.njit(cache=True)
+def _prefix_sum(a):  # type: ignore[no-untyped-def]
+    """In place: a[i] = a[0] + ... + a[i]."""
+    for i in range(1, a.shape[0]):
+        a[i] += a[i - 1]
+
 
 @nb.njit(cache=True)
 def _bucket_pairs(simp, pa, pb, V):  # type: ignore[no-untyped-def]
     S = simp.shape[0]
     P = pa.shape[0]
-    count = np.zeros(V + 1, dtype=np.int64)
+    ptr = np.empty(V + 1, dtype=np.int64)
+    for i in range(V + 1):
+        ptr[i] = 0
     for s in range(S):
         for p in range(P):
             a = simp[s, pa[p]]
             b = simp[s, pb[p]]
-            if a != b:
-                count[min(a, b) + 1] += 1
-    ptr = np.cumsum(count)
-    fill = ptr[:-1].copy()
-    hi = np.empty(ptr[-1], dtype=np.int64)
-    src = np.empty(ptr[-1], dtype=np.int64)
+            if a < b:
+                ptr[a + 1] += 1
+            elif b < a:
+                ptr[b + 1] += 1
+    _prefix_sum(ptr)
+    fill = np.empty(V, dtype=np.int64)
+    for i in range(V):
+        fill[i] = ptr[i]
+    hi = np.empty(ptr[V], dtype=np.int64)
+    src = np.empty(ptr[V], dtype=np.int64)
     for s in range(S):
         for p in range(P):
             a = simp[s, pa[p]]
             b = simp[s, pb[p]]
-            if a != b:
-                lo = min(a, b)
-                hi[fill[lo]] = max(a, b)
-                src[fill[lo]] = s * P + p
-                fill[lo] += 1
+            if a == b:
+                continue
+            lo, h = (a, b) if a < b else (b, a)
+            hi[fill[lo]] = h
+            src[fill[lo]] = s * P + p
+            fill[lo] += 1
     return ptr, hi, src
 
 
@@ -53,30 +72,42 @@ def _collect(ptr, hi, lo, mark, buf):  # type: ignore[no-untyped-def]
 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def build_edges(simp, pa, pb, V, nthreads):  # type: ignore[no-untyped-def]
-    """Unique edges (E, 2), lo < hi, lexicographic; pair_edge (S, P) (E for a repeated vertex);
-    and edge_ptr (V + 1): edges of lower endpoint i are edge_ptr[i]:edge_ptr[i+1]."""
+    """Unique edges (E, 2), lo < hi, lexicographic; pair_edge (S * P,) flat (E for a repeated
+    vertex); and edge_ptr (V + 1): edges of lower endpoint i are edge_ptr[i]:edge_ptr[i+1]."""
     S = simp.shape[0]
     P = pa.shape[0]
     ptr, hi, src = _bucket_pairs(simp, pa, pb, V)
     widest = 0
     for i in range(V):
-        widest = max(widest, ptr[i + 1] - ptr[i])
-    nparts = max(1, min(nthreads, V // 1024))
-    ucount = np.zeros(V + 1, dtype=np.int64)
+        if ptr[i + 1] - ptr[i] > widest:
+            widest = ptr[i + 1] - ptr[i]
+    nparts = V // 1024
+    if nparts > nthreads:
+        nparts = nthreads
+    if nparts < 1:
+        nparts = 1
+    edge_ptr = np.empty(V + 1, dtype=np.int64)  # counts first, then their prefix sums
+    edge_ptr[0] = 0
     for part in nb.prange(nparts):
-        mark = np.full(V, -1, dtype=np.int64)
+        mark = np.empty(V, dtype=np.int64)
+        for i in range(V):
+            mark[i] = -1
         buf = np.empty(widest, dtype=np.int64)
         for lo in range((V * part) // nparts, (V * (part + 1)) // nparts):
             u = _collect(ptr, hi, lo, mark, buf)
             for t in range(u):
                 mark[buf[t]] = -1
-            ucount[lo + 1] = u
-    edge_ptr = np.cumsum(ucount)
-    E = edge_ptr[-1]
+            edge_ptr[lo + 1] = u
+    _prefix_sum(edge_ptr)
+    E = edge_ptr[V]
     edges = np.empty((E, 2), dtype=np.int64)
-    pair_edge = np.full(S * P, E, dtype=np.int64)
+    pair_edge = np.empty(S * P, dtype=np.int64)
+    for t in range(S * P):
+        pair_edge[t] = E
     for part in nb.prange(nparts):
-        mark = np.full(V, -1, dtype=np.int64)
+        mark = np.empty(V, dtype=np.int64)
+        for i in range(V):
+            mark[i] = -1
         buf = np.empty(widest, dtype=np.int64)
         for lo in range((V * part) // nparts, (V * (part + 1)) // nparts):
             u = _collect(ptr, hi, lo, mark, buf)
@@ -96,7 +127,7 @@ def build_edges(simp, pa, pb, V, nthreads):  # type: ignore[no-untyped-def]
                 pair_edge[src[pos]] = base + mark[hi[pos]]
             for t in range(u):
                 mark[buf[t]] = -1
-    return edges, pair_edge.reshape(S, P), edge_ptr
+    return edges, pair_edge, edge_ptr
 
 
 @nb.njit(cache=True)
@@ -107,11 +138,15 @@ def build_rows(edges, edge_ptr, V):  # type: ignore[no-untyped-def]
     row_ptr (V + 1), the column of every entry (2E + V), and the positions of every edge's upper
     and lower entry and of every diagonal entry (see ``RowLayout``)."""
     E = edges.shape[0]
-    lower_count = np.zeros(V + 1, dtype=np.int64)
+    lower_ptr = np.empty(V + 1, dtype=np.int64)
+    for i in range(V + 1):
+        lower_ptr[i] = 0
     for e in range(E):
-        lower_count[edges[e, 1] + 1] += 1
-    lower_ptr = np.cumsum(lower_count)
-    fill = lower_ptr[:-1].copy()
+        lower_ptr[edges[e, 1] + 1] += 1
+    _prefix_sum(lower_ptr)
+    fill = np.empty(V, dtype=np.int64)
+    for i in range(V):
+        fill[i] = lower_ptr[i]
     lower_edge = np.empty(E, dtype=np.int64)
     for e in range(E):  # edges are sorted by their lower endpoint, so rows come out sorted
         h = edges[e, 1]

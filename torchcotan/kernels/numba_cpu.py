@@ -196,7 +196,9 @@ def unique_edges(simplices: Tensor, num_verts: int) -> tuple[Tensor, Tensor, Ten
         edges, pair_edge, edge_ptr = kernel(
             _np(simplices), pa, pb, num_verts, numba.get_num_threads()
         )
-    return torch.from_numpy(edges), torch.from_numpy(pair_edge), torch.from_numpy(edge_ptr)
+    S, P = simplices.shape[0], pa.shape[0]
+    pair_edge = torch.from_numpy(pair_edge).view(S, P)
+    return torch.from_numpy(edges), pair_edge, torch.from_numpy(edge_ptr)
 
 
 def row_layout(edges: Tensor, edge_ptr: Tensor, num_verts: int) -> RowLayout:
