@@ -17,7 +17,7 @@ from torch import Tensor
 from .._backend import select
 from .._checks import check_field
 from ..kernels import torch_ops
-from ..kernels.edges import degeneracy_tol, pair_index_table
+from ..kernels.edges import degeneracy_tol
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
 from ..topology import orient, repeats_a_vertex
@@ -312,29 +312,18 @@ def vertex_gradient_values(
     weight = torch.where(mass > 0, 1.0 / mass.clamp_min(torch.finfo(_WORK).tiny), 0.0)
     # entry (row s_a, column s_b) += vol(s)/k / M_{s_a} * f(s_a) . g_b(s)
     scale = (vol / k)[:, None] * weight[s]  # (S, k)
-    pos = _local_positions(mesh)  # (S, k, k), -1 where a pair is a repeated vertex
-    nnz = mesh.pattern.nnz
+    layout = mesh.pattern.layout_on(v.device)
     if torch.is_grad_enabled() and v.requires_grad:  # differentiable torch ops
         g = _barycentric(v, mesh)[0]  # (S, k, m)
-        out = torch_ops.assemble_vertex_gradient(g, s, F, scale, pos, nnz)
+        # (S, k, k) entry positions of the pairs, -1 where a pair is a repeated vertex
+        pos = torch_ops.local_positions(s, mesh.pair_edges, layout)
+        out = torch_ops.assemble_vertex_gradient(g, s, F, scale, pos, mesh.pattern.nnz)
     else:  # the backend's kernel (compiled on the CPU)
-        out = select(v).vertex_gradient(v[0], s, F, scale, pos, nnz, degeneracy_tol(v.dtype))
+        kernels = select(v)
+        out = kernels.vertex_gradient(
+            v[0], s, mesh.pair_edges, F, scale, layout, degeneracy_tol(v.dtype)
+        )
     return out.to(verts.dtype)
-
-
-def _local_positions(mesh: SimplexMesh) -> Tensor:
-    """(S, k, k) position among the pattern's nnz of entry (s_a, s_b), -1 for a repeated vertex."""
-    s, n, p = mesh.simplices, mesh.n, mesh.pattern
-    k = n + 1
-    table = torch.tensor(pair_index_table(n), device=s.device)  # (k, k)
-    edge = mesh.pair_edges[:, table]  # (S, k, k), E for a repeated vertex
-    E = mesh.num_edges
-    safe = edge.clamp_max(max(E - 1, 0))
-    upper = s[:, :, None] < s[:, None, :]
-    pos = torch.where(upper, p.upper_pos[safe], p.lower_pos[safe]) if E else torch.zeros_like(edge)
-    pos = torch.where(edge == E, -1, pos)
-    diag = torch.eye(k, dtype=torch.bool, device=s.device).expand_as(pos)
-    return torch.where(diag, p.diag_pos[s][:, :, None].expand_as(pos), pos)
 
 
 def apply_vertex_gradient(pattern: SparsityPattern, values: Tensor, X: Tensor) -> Tensor:

@@ -29,8 +29,9 @@ tol, wbar)``
                                                             (V, d, C), ``tpos`` the transpose
                                                             positions
 ``csr_sampled_dots(layout, G, X)``                          (d, nnz): G[i, k] . X[j] per entry
-``vertex_gradient(verts, simplices, frames, scale,          (d, nnz) values of the vertex
-positions, nnz, tol)``                                      gradient operator, verts (V, m)
+``vertex_gradient(verts, simplices, pair_edge, frames,      (d, nnz) values of the vertex
+scale, layout, tol)``                                       gradient operator on the layout's
+                                                            pattern, verts (V, m)
                                                             (``functional.gradients``)
 ``surface_normal_sums(verts, faces, sign)``                 (V, 3) sums of the faces' normals
                                                             (sign times (x_b - x_a) x (x_c -

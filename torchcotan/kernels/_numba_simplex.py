@@ -546,22 +546,27 @@ def volumes_forward_tet3(verts, simp, tol, vol_out):  # type: ignore[no-untyped-
 
 
 @nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
-def vertex_gradient(verts, simp, frames, scale, positions, tol, partial):  # type: ignore[no-untyped-def]
+def vertex_gradient(  # type: ignore[no-untyped-def]
+    verts, simp, pair_edge, pidx, upper_pos, lower_pos, diag_pos, frames, scale, tol, partial
+):
     """The vertex gradient operator's values: partial (nparts, d, nnz), zeroed, one slab per
     contiguous simplex range.
 
-    Entry ``positions[s, a, b]`` (skipped where -1: a repeated vertex) gets, for each frame
-    direction c, ``scale[s, a] * frames[s_a, c] . g_b(s)``, with g_b the barycentric gradients of
-    simplex s (``g_b = sum_j T[b, j] q_j`` from the QR of its edges; none for degenerate
-    simplices). verts (V, m), frames (V, d, m), scale (S, k) float64.
+    Entry (s_a, s_b) of the pattern (``diag_pos[s_a]`` for a = b, else ``upper_pos[e]`` or
+    ``lower_pos[e]`` of the pair's edge ``e = pair_edge[s, pidx[a, b]]``, skipped where e = E: a
+    repeated vertex) gets, for each frame direction c, ``scale[s, a] * frames[s_a, c] . g_b(s)``,
+    with g_b the barycentric gradients of simplex s (``g_b = sum_j T[b, j] q_j`` from the QR of
+    its edges; none for degenerate simplices). verts (V, m), frames (V, d, m), scale (S, k)
+    float64.
     """
     nparts, d, _ = partial.shape
     S, k = simp.shape
     n = k - 1
     m = verts.shape[1]
+    E = upper_pos.shape[0]
     for part in nb.prange(nparts):
         s0, s1 = _part_range(part, nparts, S)
-        E = np.empty((n, m))
+        E_ = np.empty((n, m))
         Q = np.empty((n, m))
         R = np.empty((n, n))
         T = np.empty((k, n))
@@ -569,8 +574,8 @@ def vertex_gradient(verts, simp, frames, scale, positions, tol, partial):  # typ
         FG = np.empty((k, d))
         out = partial[part]
         for s in range(s0, s1):
-            _load_edges(verts, simp, s, E)
-            _, valid = _qr(E, Q, R, tol)
+            _load_edges(verts, simp, s, E_)
+            _, valid = _qr(E_, Q, R, tol)
             if not valid:
                 continue
             _inverse_rows(R, T)
@@ -592,8 +597,12 @@ def vertex_gradient(verts, simp, frames, scale, positions, tol, partial):  # typ
                             acc += frames[ia, c, x] * G[b, x]
                         FG[b, c] = acc
                 for b in range(k):
-                    p = positions[s, a, b]
-                    if p < 0:
-                        continue
+                    if b == a:
+                        p = diag_pos[ia]
+                    else:
+                        e = pair_edge[s, pidx[a, b]]
+                        if e == E:
+                            continue
+                        p = upper_pos[e] if ia < simp[s, b] else lower_pos[e]
                     for c in range(d):
                         out[c, p] += w * FG[b, c]

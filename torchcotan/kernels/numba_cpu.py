@@ -276,22 +276,27 @@ def csr_sampled_dots(layout: RowLayout, G: Tensor, X: Tensor) -> Tensor:
 def vertex_gradient(
     verts: Tensor,
     simplices: Tensor,
+    pair_edge: Tensor,
     frames: Tensor,
     scale: Tensor,
-    positions: Tensor,
-    nnz: int,
+    layout: RowLayout,
     tol: float,
 ) -> Tensor:
     v = _np(verts.to(torch.float64))
-    S = simplices.shape[0]
+    S, k = simplices.shape
+    pidx = np.asarray(pair_index_table(k - 1), dtype=np.int64)
     with _threads():
-        partial = np.zeros((_num_parts(S), frames.shape[1], nnz))
-        _pick(nbk.vertex_gradient, S * simplices.shape[1])(
+        partial = np.zeros((_num_parts(S), frames.shape[1], layout.cols.shape[0]))
+        _pick(nbk.vertex_gradient, S * k)(
             v,
             _np(simplices),
+            _np(pair_edge),
+            pidx,
+            _np(layout.upper_pos),
+            _np(layout.lower_pos),
+            _np(layout.diag_pos),
             _np(frames.to(torch.float64)),
             _np(scale.to(torch.float64)),
-            _np(positions),
             tol,
             partial,
         )

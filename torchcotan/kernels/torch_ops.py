@@ -335,20 +335,41 @@ def assemble_vertex_gradient(
     return out.index_add(1, positions[ok], local[ok].T)
 
 
+def local_positions(simplices: Tensor, pair_edge: Tensor, layout: RowLayout) -> Tensor:
+    """(S, k, k) position among the pattern's nnz of entry (s_a, s_b), -1 for a repeated vertex
+    (layout on the device of simplices)."""
+    k = simplices.shape[1]
+    table = torch.tensor(pair_index_table(k - 1), device=simplices.device)  # (k, k)
+    edge = pair_edge[:, table]  # (S, k, k), E for a repeated vertex
+    E = layout.upper_pos.shape[0]
+    safe = edge.clamp_max(max(E - 1, 0))
+    upper = simplices[:, :, None] < simplices[:, None, :]
+    if E:
+        pos = torch.where(upper, layout.upper_pos[safe], layout.lower_pos[safe])
+    else:
+        pos = torch.zeros_like(edge)
+    pos = torch.where(edge == E, -1, pos)
+    diag = torch.eye(k, dtype=torch.bool, device=simplices.device).expand_as(pos)
+    return torch.where(diag, layout.diag_pos[simplices][:, :, None].expand_as(pos), pos)
+
+
 def vertex_gradient(
     verts: Tensor,
     simplices: Tensor,
+    pair_edge: Tensor,
     frames: Tensor,
     scale: Tensor,
-    positions: Tensor,
-    nnz: int,
+    layout: RowLayout,
     tol: float,
 ) -> Tensor:
     E = _edge_rows(verts[None], simplices)[0]  # (S, n, m)
     R, _, valid = _qr(E, tol)
     T = _inverse_rows(R, valid)  # (S, k, n), zero on degenerate simplices
     g = T @ (T[:, 1:].transpose(-1, -2) @ E)  # q_j = rows of R^{-T} E
-    out = assemble_vertex_gradient(g, simplices, frames.to(_WORK), scale.to(_WORK), positions, nnz)
+    pos = local_positions(simplices, pair_edge, layout)
+    out = assemble_vertex_gradient(
+        g, simplices, frames.to(_WORK), scale.to(_WORK), pos, layout.cols.shape[0]
+    )
     return out.to(verts.dtype)
 
 

@@ -37,8 +37,8 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
+from scipy.sparse.csgraph import connected_components
 
-from ..topology import connected_components
 from .block_eigs import (
     NotConvergedError,
     block_eigsh,
@@ -160,11 +160,6 @@ def generalized_eigsh(L: Any, M: Any, k: int) -> tuple[np.ndarray, np.ndarray, S
             problem is too large to solve densely; never a spectrum with copies missing.
     """
     ind = component_indicators(L, k)  # the solvers' known null space, and the snap's
-    if ind.shape[1] and L.shape[0]:
-        # only indicators in the null space count (a vertex without edges but with L_ii > 0,
-        # as the robust Laplacian gives one, is a component that is not)
-        size = float(abs(L).sum(axis=0).max())
-        ind = ind[:, np.abs(np.asarray(L @ ind)).max(axis=0) <= 1e-10 * size]
     evals, evecs, info = _generalized_eigsh(L, M, k, ind)
     c = ind.shape[1]
     if c:
@@ -423,14 +418,20 @@ def all_found_below_last(L: Any, M: Any, evals: np.ndarray) -> bool:
 def component_indicators(L: Any, k: int) -> np.ndarray:
     """(n, min(c, k)): the indicators of the first c connected components of the graph of L's
     nonzero off-diagonal entries that lie in L's null space (the rows of all their vertices sum
-    to zero; a vertex without edges but with L_ii > 0, as the robust Laplacian gives one, is a
-    component that does not)."""
-    A = L.tocoo()
-    n = L.shape[0]
-    off = (A.row < A.col) & (A.data != 0)
-    count, label = connected_components(np.stack([A.row[off], A.col[off]], 1), n)
-    size = float(abs(L).sum(axis=0).max()) if n else 0.0
-    rowsum = np.abs(np.asarray(L.sum(axis=1)).ravel())
+    to zero, to 1e-10 of L's largest absolute row sum; a vertex without edges but with
+    L_ii > 0, as the robust Laplacian gives one, is a component that does not). L symmetric."""
+    A = sp.csr_matrix(L)
+    n = A.shape[0]
+    if not A.has_canonical_format:
+        A = A.copy()
+        A.sum_duplicates()
+    if (A.data == 0).any():  # explicit zeros (edges flipped away) are no edges
+        A = A.copy()
+        A.eliminate_zeros()
+    count, label = connected_components(A, directed=False)
+    rows = np.repeat(np.arange(n), np.diff(A.indptr))
+    size = float(np.bincount(rows, np.abs(A.data), minlength=n).max()) if n else 0.0
+    rowsum = np.abs(np.bincount(rows, A.data, minlength=n))
     null = np.ones(count, dtype=bool)
     null[label[rowsum > 1e-10 * size]] = False
     keep = np.flatnonzero(null)[:k]
