@@ -89,6 +89,32 @@ def test_unrolled_kernels_match_generic(name: str, kernel: object) -> None:
     np.testing.assert_allclose(vol_fast, vol_generic, rtol=1e-13)
 
 
+@pytest.mark.parametrize("d", [2, 3])
+def test_unrolled_vertex_gradient_matches_generic(d: int) -> None:
+    verts, faces = load("spot.obj")
+    V = verts.shape[0]
+    # a needle-flat face, one with a repeated vertex and an unused vertex beside the real ones
+    verts = torch.cat([verts, verts[:2].mean(0, keepdim=True), verts[5:6] + 1.0])
+    extra = torch.tensor([[0, 1, V], [3, 3, 7]])
+    faces = torch.cat([faces, extra])
+    mesh = tc.SimplexMesh(faces, verts.shape[0])
+    rng = np.random.default_rng(0)
+    frames = rng.standard_normal((verts.shape[0], d, 3))
+    scale = rng.uniform(0.5, 1.5, faces.shape)
+    scale[7] = 0.0
+    lay = mesh.pattern.layout
+    pidx = np.asarray(numba_cpu.pair_index_table(2), dtype=np.int64)
+    args = (verts.numpy(), faces.numpy(), mesh.pair_edges.numpy(), pidx)
+    args += (lay.upper_pos.numpy(), lay.lower_pos.numpy(), lay.diag_pos.numpy(), frames, scale)
+    tol = degeneracy_tol(torch.float64)
+    fast = np.zeros((1, d, mesh.pattern.nnz))
+    generic = np.zeros((1, d, mesh.pattern.nnz))
+    nbk.vertex_gradient_tri3(*args, tol, fast)
+    nbk.vertex_gradient(*args, tol, generic)
+    assert np.abs(generic).max() > 1.0
+    np.testing.assert_allclose(fast, generic, rtol=1e-12, atol=1e-12 * np.abs(generic).max())
+
+
 def test_backend_switch_is_scoped_and_checked() -> None:
     assert tc.get_backend() == "auto"
     with tc.use_backend("torch"):

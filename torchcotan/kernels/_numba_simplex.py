@@ -606,3 +606,68 @@ def vertex_gradient(  # type: ignore[no-untyped-def]
                         p = upper_pos[e] if ia < simp[s, b] else lower_pos[e]
                     for c in range(d):
                         out[c, p] += w * FG[b, c]
+
+
+@nb.njit(cache=True, parallel=True, nogil=True, error_model="numpy")
+def vertex_gradient_tri3(  # type: ignore[no-untyped-def]
+    verts, simp, pair_edge, pidx, upper_pos, lower_pos, diag_pos, frames, scale, tol, partial
+):
+    """``vertex_gradient`` for triangles in R^3: the QR of ``_tri3`` in scalars (a third of the
+    generic kernel's compile time, the first call's largest)."""
+    nparts, d, _ = partial.shape
+    S = simp.shape[0]
+    E = upper_pos.shape[0]
+    for part in nb.prange(nparts):
+        s0, s1 = _part_range(part, nparts, S)
+        G = np.empty((3, 3))
+        out = partial[part]
+        for s in range(s0, s1):
+            i0, i1, i2 = simp[s, 0], simp[s, 1], simp[s, 2]
+            x0, y0, z0 = verts[i0, 0], verts[i0, 1], verts[i0, 2]
+            ax, ay, az = verts[i1, 0] - x0, verts[i1, 1] - y0, verts[i1, 2] - z0
+            bx, by, bz = verts[i2, 0] - x0, verts[i2, 1] - y0, verts[i2, 2] - z0
+            r00 = math.sqrt(ax * ax + ay * ay + az * az)
+            nb_ = math.sqrt(bx * bx + by * by + bz * bz)
+            i00 = 1.0 / r00 if r00 > 0.0 else 0.0
+            qx, qy, qz = ax * i00, ay * i00, az * i00
+            r01 = qx * bx + qy * by + qz * bz
+            vx, vy, vz = bx - r01 * qx, by - r01 * qy, bz - r01 * qz
+            r11 = math.sqrt(vx * vx + vy * vy + vz * vz)
+            if not r00 * r11 > tol * r00 * nb_:
+                continue
+            u11 = 1.0 / r11
+            px, py, pz = vx * u11, vy * u11, vz * u11  # q2
+            u01 = -(r01 * u11) / r00
+            # g_b = T[b, 0] q1 + T[b, 1] q2, rows t1 = (i00, u01), t2 = (0, u11), t0 = -(t1 + t2)
+            t0a, t0b = -i00, -(u01 + u11)
+            G[0, 0], G[0, 1], G[0, 2] = (
+                t0a * qx + t0b * px,
+                t0a * qy + t0b * py,
+                t0a * qz + t0b * pz,
+            )
+            G[1, 0], G[1, 1], G[1, 2] = (
+                i00 * qx + u01 * px,
+                i00 * qy + u01 * py,
+                i00 * qz + u01 * pz,
+            )
+            G[2, 0], G[2, 1], G[2, 2] = u11 * px, u11 * py, u11 * pz
+            for a in range(3):
+                ia = simp[s, a]
+                w = scale[s, a]
+                if w == 0.0:
+                    continue
+                for b in range(3):
+                    if b == a:
+                        p = diag_pos[ia]
+                    else:
+                        e = pair_edge[s, pidx[a, b]]
+                        if e == E:
+                            continue
+                        p = upper_pos[e] if ia < simp[s, b] else lower_pos[e]
+                    for c in range(d):
+                        f = (
+                            frames[ia, c, 0] * G[b, 0]
+                            + frames[ia, c, 1] * G[b, 1]
+                            + frames[ia, c, 2] * G[b, 2]
+                        )
+                        out[c, p] += w * f

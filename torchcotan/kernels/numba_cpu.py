@@ -287,7 +287,8 @@ def vertex_gradient(
     pidx = np.asarray(pair_index_table(k - 1), dtype=np.int64)
     with _threads():
         partial = np.zeros((_num_parts(S), frames.shape[1], layout.cols.shape[0]))
-        _pick(nbk.vertex_gradient, S * k)(
+        kernel = nbk.vertex_gradient_tri3 if (k, v.shape[1]) == (3, 3) else nbk.vertex_gradient
+        _pick(kernel, S * k)(
             v,
             _np(simplices),
             _np(pair_edge),
