@@ -21,7 +21,7 @@ from .gradients import _frames, vertex_gradient_values
 from .robust import intrinsic_mollification, robust_laplacian
 from .spectral import pattern_eigs
 
-_CACHE_VERSION = "torchcotan-operators-5"
+_CACHE_VERSION = "torchcotan-operators-6"
 SMALL_MESH = 50_000  # simplices below which compute_operators runs torch on one thread
 
 
