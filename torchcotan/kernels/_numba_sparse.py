@@ -16,14 +16,14 @@ import numpy as np
 # which halves their compile time (measured on _bucket_pairs: 1.3-1.8 s -> 0.8-1.3 s).
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _prefix_sum(a):  # type: ignore[no-untyped-def]
     """In place: a[i] = a[0] + ... + a[i]."""
     for i in range(1, a.shape[0]):
         a[i] += a[i - 1]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _bucket_pairs(simp, pa, pb, V):  # type: ignore[no-untyped-def]
     S = simp.shape[0]
     P = pa.shape[0]
