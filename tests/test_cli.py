@@ -186,6 +186,14 @@ def test_bad_arguments_exit_2(
     assert not out.exists()  # refused before any work
 
 
+def test_features_out_must_be_a_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "file"
+    out.write_text("keep")
+    assert main(["features", "--out", str(out)]) == 2
+    assert "--out must be a folder, got the file" in capsys.readouterr().err
+    assert out.read_text() == "keep"
+
+
 def test_features_default_sample(tmp_path: Path) -> None:
     verts, faces = _obj_lines(sample_mesh_path())
     out = tmp_path / "a" / "b" / "feats"  # created with its parents

@@ -45,9 +45,14 @@ def check_simplices(simplices: Any, num_verts: int | None = None) -> Tensor:
 
 
 def check_num_verts(num_verts: Any) -> int:
-    if isinstance(num_verts, bool) or not isinstance(num_verts, int) or num_verts < 0:
+    """A vertex count as a Python int (ints, numpy integers and integer 0-d tensors taken)."""
+    try:
+        count = check_int(num_verts, "num_verts")
+    except TypeError:
+        count = -1
+    if count < 0:
         raise ValueError(f"num_verts must be a non-negative int, got {num_verts!r}")
-    return num_verts
+    return count
 
 
 def check_int(value: Any, name: str) -> int:
@@ -104,6 +109,7 @@ def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> t
         raise ValueError(
             f"{name} has batch size {X.shape[0]} but verts has batch size {batch}: they must match"
         )
+    check_finite(X, name)
     return (X if X.ndim == 3 else X.unsqueeze(0)), X.ndim == 3
 
 
@@ -156,10 +162,35 @@ def check_floating(x: Any, name: str = "x") -> Tensor:
     return x
 
 
+LOG_HINT = (
+    " (the log of a signature that is 0, as the HKS of a vertex without simplices is, gives "
+    "-inf: clamp before the log, e.g. hks.clamp_min(1e-12).log())"
+)
+
+
+def all_true(condition: Tensor) -> bool:
+    """``bool(condition.all())``, or True where the value cannot be read: under a function
+    transform (``torch.func.vmap``), which has no data-dependent control flow, checks pass."""
+    try:
+        return bool(condition.all())
+    except RuntimeError:  # vmap: "data-dependent control flow" is not supported
+        return True
+
+
+def check_finite(x: Tensor, name: str, hint: str = "") -> Tensor:
+    """x must hold no NaN or Inf (one reduction, one host synchronisation); returns it."""
+    if x.numel() and not all_true(torch.isfinite(x)):
+        bad = int((~torch.isfinite(x)).sum())
+        raise ValueError(f"{name} must be finite, got {bad} NaN or Inf entries{hint}")
+    return x
+
+
 def check_eigenpairs(evals: Any, evecs: Any) -> None:
-    """evals (k,) and evecs (V, k), floating point tensors."""
+    """evals (k,) and evecs (V, k), finite floating point tensors."""
     check_floating(evals, "evals")
     check_floating(evecs, "evecs")
+    check_finite(evals, "evals")
+    check_finite(evecs, "evecs")
     if evals.ndim != 1 or evecs.ndim != 2 or evecs.shape[1] != evals.shape[0]:
         raise ValueError(
             "evals and evecs must have shapes (k,) and (V, k), got "
@@ -172,12 +203,23 @@ def check_eigenpairs(evals: Any, evecs: Any) -> None:
         )
 
 
-def check_count_or_tensor(value: Any, name: str) -> None:
-    """value must be an int (a count) or a 1-D floating point tensor."""
-    if isinstance(value, bool) or not isinstance(value, int | Tensor):
-        raise TypeError(f"{name} must be an int or a 1-D torch.Tensor, got {type(value).__name__}")
-    if isinstance(value, Tensor) and (value.ndim != 1 or not value.is_floating_point()):
+def check_count_or_tensor(value: Any, name: str) -> int | Tensor:
+    """value must be an int (a count: numpy integers taken) or a 1-D floating point tensor;
+    returns it as a Python int or the tensor."""
+    if isinstance(value, Tensor) and value.ndim == 1:
+        if not value.is_floating_point():
+            raise ValueError(
+                f"{name} must be a 1-D floating point tensor, got {value.dtype} of shape "
+                f"{tuple(value.shape)}"
+            )
+        return value
+    if isinstance(value, Tensor) and value.ndim != 0:
         raise ValueError(
-            f"{name} must be a 1-D floating point tensor, got {value.dtype} of shape "
-            f"{tuple(value.shape)}"
+            f"{name} must be a 1-D floating point tensor, got shape {tuple(value.shape)}"
         )
+    try:
+        return check_int(value, name)
+    except TypeError:
+        raise TypeError(
+            f"{name} must be an int or a 1-D torch.Tensor, got {_describe(value)}"
+        ) from None

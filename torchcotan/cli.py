@@ -50,6 +50,9 @@ def _check_args(args: argparse.Namespace) -> None:
     cache = getattr(args, "cache", None)
     if cache is not None and os.path.exists(cache) and not os.path.isdir(cache):
         raise ValueError(f"--cache must be a folder, got the file {cache!r}")
+    out = getattr(args, "out", None)
+    if args.command == "features" and out is not None and os.path.isfile(out):
+        raise ValueError(f"--out must be a folder, got the file {out!r}")
 
 
 def _info(path: str | None) -> int:

@@ -8,7 +8,7 @@ The operators are constants: they carry no gradient to the positions (use ``Simp
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -108,6 +108,8 @@ class Operators:
 def _moved(
     obj: Any, names: Sequence[str], device: torch.device | str | None, dtype: torch.dtype | None
 ) -> dict[str, Any]:
+    if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
+        raise TypeError(f"dtype must be a floating point torch.dtype, got {dtype!r}")
     out: dict[str, Any] = {}
     for name in names:
         t = getattr(obj, name)
@@ -193,7 +195,7 @@ class PackedOperators:
         )
 
 
-def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
+def pack_operators(ops: Sequence[Operators] | Iterable[Operators]) -> PackedOperators:
     """Pack the ``Operators`` of several meshes (any sizes, any k) into one ``PackedOperators``.
 
     All must share dtype and device. The gradient operators, frames and simplices are packed
@@ -202,7 +204,15 @@ def pack_operators(ops: Sequence[Operators]) -> PackedOperators:
     that kind (a batch that mixes surfaces and volumes, or surfaces in R^3 and flat meshes in
     R^2, can still diffuse, not take gradients).
     """
-    if isinstance(ops, Operators) or len(ops) == 0:
+    if isinstance(ops, Operators):
+        raise ValueError("pack_operators takes a non-empty sequence of Operators, got one")
+    if not isinstance(ops, Sequence):
+        if not isinstance(ops, Iterable):
+            raise TypeError(
+                f"pack_operators takes a sequence of Operators, got {type(ops).__name__}"
+            )
+        ops = list(ops)  # a generator, say
+    if len(ops) == 0:
         raise ValueError("pack_operators takes a non-empty sequence of Operators")
     bad = [i for i, o in enumerate(ops) if not isinstance(o, Operators)]
     if bad:

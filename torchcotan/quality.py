@@ -8,8 +8,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ._checks import check_simplices
+from ._checks import check_simplices, check_verts
 from .functional.robust import robust_triangulation, unmargined_simplices
+from .kernels.edges import degeneracy_tol
 from .simplex_mesh import SimplexMesh
 from .topology import repeats_a_vertex, simplex_facets, vertex_components
 
@@ -58,16 +59,23 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
 
     With ``P_ab = grad(lambda_a) . grad(lambda_b)`` (barycentric gradients), the interior
     dihedral angle at the face opposite vertices a and b is ``arccos(-P_ab / sqrt(P_aa P_bb))``.
-    Degenerate simplices give angles of no meaning (those of the Gram matrix's pseudo-inverse);
-    ``mesh_report`` leaves them out.
+    Degenerate simplices (relative volume at or below ``degeneracy_tol``, a repeated vertex
+    included) get angles 0, the worst value; ``mesh_report`` leaves them out.
     """
-    simplices = check_simplices(simplices)
+    if not isinstance(verts, Tensor):
+        raise TypeError(f"verts must be a torch.Tensor, got {type(verts).__name__}")
+    if verts.ndim != 2:
+        raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")
+    simplices = check_simplices(simplices, verts.shape[0])
     n = simplices.shape[1] - 1
     if n < 2:
         raise ValueError(f"dihedral angles need simplices of dimension n >= 2, got n = {n}")
-    x = verts.double()[simplices]  # (S, n+1, m)
+    v, _ = check_verts(verts, verts.shape[0], n)
+    x = v[0].double()[simplices]  # (S, n+1, m)
     E = x[:, 1:] - x[:, :1]  # (S, n, m)
     G = E @ E.transpose(1, 2)
+    rel = torch.linalg.det(G).clamp_min(0.0).sqrt() / E.norm(dim=2).prod(1)
+    degenerate = ~(rel > degeneracy_tol(torch.float64))  # NaN (a zero edge) included
     Ginv = torch.linalg.pinv(G, hermitian=True)
     P = torch.zeros(len(simplices), n + 1, n + 1, dtype=torch.float64)
     P[:, 1:, 1:] = Ginv
@@ -77,7 +85,8 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
     a, b = torch.triu_indices(n + 1, n + 1, 1)
     d = torch.diagonal(P, dim1=1, dim2=2)
     cos = -P[:, a, b] / (d[:, a] * d[:, b]).sqrt()
-    return torch.arccos(cos.clamp(-1.0, 1.0))
+    angles = torch.arccos(cos.clamp(-1.0, 1.0))
+    return torch.where(degenerate[:, None], 0.0, angles)
 
 
 def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = None) -> MeshReport:

@@ -8,13 +8,21 @@ L's pattern); the algorithms built on it (smoothing, spectra, diffusion, regular
 from __future__ import annotations
 
 import functools
+import numbers
 from typing import NamedTuple
 
 import torch
 from torch import Tensor
 
 from . import _backend
-from ._checks import check_field, check_mass_kind, check_simplices, check_sq_lengths, check_verts
+from ._checks import (
+    check_field,
+    check_mass_kind,
+    check_num_verts,
+    check_simplices,
+    check_sq_lengths,
+    check_verts,
+)
 from .kernels import autograd as ka
 from .kernels.edges import degeneracy_tol, squared_edge_lengths_unchecked
 from .linalg.cholesky import spd_solve
@@ -64,6 +72,7 @@ class SimplexMesh:
     """
 
     def __init__(self, simplices: Tensor, num_verts: int | None = None) -> None:
+        num_verts = None if num_verts is None else check_num_verts(num_verts)
         simp = check_simplices(simplices, num_verts)
         cpu = simp.cpu()
         S, k = cpu.shape
@@ -317,6 +326,8 @@ class SimplexMesh:
         """
         if isinstance(t, Tensor) and t.numel() != 1:
             raise ValueError(f"t must be a scalar, got shape {tuple(t.shape)}")
+        if not isinstance(t, Tensor) and (isinstance(t, bool) or not isinstance(t, numbers.Real)):
+            raise TypeError(f"t must be a number or a one-element tensor, got {type(t).__name__}")
         value = float(t.detach()) if isinstance(t, Tensor) else float(t)
         if not value > 0 or value == float("inf"):  # NaN fails the first test
             raise ValueError(

@@ -11,6 +11,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from .._checks import LOG_HINT, all_true, check_finite
 from ..linalg.cholesky import CholeskyFactor, spd_solve
 from ..linalg.pattern import SparsityPattern
 from ..operators import Operators, PackedOperators
@@ -36,6 +37,12 @@ def _check(x: Tensor, t: Tensor, ops: AnyOperators) -> None:
     if t.ndim != 1 or t.shape[0] != x.shape[-1]:
         raise ValueError(
             f"t must have shape ({x.shape[-1]},), one time per channel, got {tuple(t.shape)}"
+        )
+    check_finite(x, "x", LOG_HINT)
+    if t.numel() and not all_true(torch.isfinite(t) & (t >= 0)):
+        raise ValueError(
+            f"diffusion times t must be finite and >= 0, got {t.detach().tolist()} (learned "
+            "times turn NaN or Inf after a diverged optimiser step: lower the learning rate)"
         )
 
 

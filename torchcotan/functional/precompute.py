@@ -168,6 +168,8 @@ def compute_operators(
         evals, evecs = evals.to(verts.dtype), evecs.to(verts.dtype)
         if mass_values is not None:
             mass_values = mass_values.to(verts.dtype)
+        if verts.dtype != torch.float64:
+            _check_representable(verts, L_values, mass, evals, mass_values)
         grad = frames = None
         if gradients:
             frames = _frames(work, mesh)
@@ -189,6 +191,19 @@ def compute_operators(
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return ops
+
+
+def _check_representable(verts: Tensor, *operators: Tensor | None) -> None:
+    """The operators, computed in float64, must fit verts' dtype (a float32 mesh of huge or tiny
+    coordinates has masses or eigenvalues beyond float32's range)."""
+    if all(bool(torch.isfinite(t).all()) for t in operators if t is not None):
+        return
+    extent = float(verts.detach().abs().max())
+    raise ValueError(
+        f"the operators of this mesh overflow {verts.dtype} (coordinates up to {extent:.3g}: "
+        f"masses and eigenvalues scale with powers of the size): rescale the mesh (e.g. "
+        "torchcotan.cleaning.normalize_volume) or pass float64 verts"
+    )
 
 
 def _robust_operators(verts: Tensor, mesh: SimplexMesh) -> tuple[SparsityPattern, Tensor, Tensor]:

@@ -334,7 +334,8 @@ def _cover(
         e = edge_of[hs]
         tail, tip = p[lo[e]], p[hi[e]]
         axis = tip - tail
-        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        # a loop edge (a face a, a, a) has no axis: its faces get key 0, not a 0 / 0 warning
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-300)
         b1, b2 = _edge_normal_plane(axis)
         opposite = f.reshape(-1)[(hs // 3) * 3 + (hs % 3 + 2) % 3]
         out = p[opposite] - tail

@@ -4,6 +4,7 @@ heat decay ``exp(-lambda t)`` shared with spectral diffusion."""
 from __future__ import annotations
 
 import math
+import numbers
 
 import torch
 from torch import Tensor
@@ -84,7 +85,7 @@ def heat_kernel_signature(
         from the detached evals: constants of the gradient).
     """
     check_eigenpairs(evals, evecs)
-    check_count_or_tensor(times, "times")
+    times = check_count_or_tensor(times, "times")
     t = default_times(evals, times) if isinstance(times, int) else times.to(evals)
     if not bool(torch.isfinite(t).all()) or bool((t < 0).any()):
         raise ValueError(f"heat kernel times must be finite and >= 0, got {t.detach().tolist()}")
@@ -117,7 +118,7 @@ def wave_kernel_signature(
         width are computed from the detached evals: constants of the gradient).
     """
     check_eigenpairs(evals, evecs)
-    check_count_or_tensor(energies, "energies")
+    energies = check_count_or_tensor(energies, "energies")
     pos = positive_eigenvalues(evals)
     if int(pos.sum()) < 1:
         raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
@@ -127,7 +128,16 @@ def wave_kernel_signature(
         e, width = default_energies(evals, energies)
     else:
         e = energies.to(evals)
+        if e.numel() == 0:  # no energies: no columns, as the HKS of no times
+            return evecs.new_zeros((evecs.shape[0], 0))
+        if not bool(torch.isfinite(e).all()):
+            raise ValueError(f"wave kernel energies must be finite, got {e.detach().tolist()}")
         width = 7 * float(e.max() - e.min()) / e.numel()
+    if sigma is not None:
+        if isinstance(sigma, bool) or not isinstance(sigma, numbers.Real):
+            raise TypeError(f"sigma must be a float, got {type(sigma).__name__}")
+        if not math.isfinite(sigma):
+            raise ValueError(f"sigma must be finite and positive, got {sigma}")
     width = width if sigma is None else sigma
     if width <= 0:
         raise ValueError(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any
 
 import torch
@@ -123,6 +124,13 @@ def laplacian_smoothing(
         raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")
     if step is not None:
         check_step(step)
+    if method == "taubin":
+        _check_mu(taubin_mu)
+    if mesh.simplices.shape[0] == 0:
+        raise ValueError(
+            f"laplacian_smoothing needs at least one simplex, got simplices of shape "
+            f"{tuple(mesh.simplices.shape)}"
+        )
     if rebuild and X is not None:
         raise ValueError("rebuild=True smooths the positions themselves: pass X=None")
     L, M = operators = mesh.operator_values(verts)  # checks verts once
@@ -153,6 +161,23 @@ def laplacian_smoothing(
         B, V, C = shape
         return x.reshape(V, B, C).permute(1, 0, 2)
     return x
+
+
+def _check_mu(mu: Any) -> None:
+    """Taubin's second factor: a finite number, or a one-element floating tensor of one."""
+    if isinstance(mu, Tensor):
+        if mu.numel() != 1 or not mu.is_floating_point():
+            raise ValueError(
+                f"taubin_mu must be a number or a one-element floating tensor, got {mu.dtype} "
+                f"of shape {tuple(mu.shape)}"
+            )
+        value = float(mu.detach())
+    elif isinstance(mu, bool) or not isinstance(mu, numbers.Real):
+        raise TypeError(f"taubin_mu must be a number, got {type(mu).__name__}")
+    else:
+        value = float(mu)
+    if not math.isfinite(value):
+        raise ValueError(f"taubin_mu must be finite, got {value}")
 
 
 def check_step(step: Any, name: str = "step") -> None:

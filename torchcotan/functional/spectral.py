@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -168,6 +170,13 @@ def pattern_eigs(
     k = check_int(k, "k")
     if not 1 <= k <= pattern.num_verts:
         raise ValueError(f"k must be an int in [1, {pattern.num_verts}], got {k!r}")
+    if (
+        isinstance(degenerate_gap, bool)
+        or not isinstance(degenerate_gap, numbers.Real)
+        or not math.isfinite(degenerate_gap)
+        or degenerate_gap < 0
+    ):
+        raise ValueError(f"degenerate_gap must be a finite number >= 0, got {degenerate_gap!r}")
     diag = pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
     evals, evecs = _Eigs.apply(L, M, pattern, k, degenerate_gap * max(scale, 1e-300))

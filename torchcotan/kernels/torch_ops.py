@@ -285,6 +285,8 @@ def assemble(
 
 
 def csr_matmul(layout: RowLayout, values: Tensor, X: Tensor) -> Tensor:
+    if values.dtype in (torch.float16, torch.bfloat16):  # torch's sparse products take neither
+        return csr_matmul(layout, values.float(), X.float()).to(values.dtype)
     V = layout.diag_pos.shape[0]
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta")

@@ -18,6 +18,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
+from .._checks import check_finite
 from .pattern import SparsityPattern
 
 
@@ -86,6 +87,11 @@ class CholeskyFactor:
         diagonal entry is reported by vertex before CHOLMOD is asked."""
         if values.shape != (pattern.nnz,):
             raise ValueError(f"values must have shape ({pattern.nnz},), got {tuple(values.shape)}")
+        if not bool(torch.isfinite(values.detach()).all()):
+            raise ValueError(
+                "the matrix's values must be finite, got NaN or Inf (a NaN or infinite step, "
+                "time or mass)"
+            )
         diag = pattern.diagonal(values.detach()).cpu()
         if pattern.num_verts and not bool((diag > 0).all()):
             bad = (diag <= 0).nonzero()[:, 0]
@@ -205,6 +211,9 @@ def spd_solve(
     V = pattern.num_verts
     if B.ndim not in (1, 2) or B.shape[0] != V:
         raise ValueError(f"B must have shape ({V},) or ({V}, C), got {tuple(B.shape)}")
+    check_finite(B, "B")
+    if V == 0:  # the empty system
+        return B + 0.0 * values.sum()
     if factor is None:
         factor = (
             cached_factor(pattern, values, slot)

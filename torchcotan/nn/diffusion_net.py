@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
-from .._checks import check_floating
+from .._checks import LOG_HINT, check_finite, check_floating
 from ..operators import Operators, PackedOperators, pack_operators
 from .blocks import DiffusionNetBlock, global_pool
 
@@ -106,6 +106,7 @@ class DiffusionNet(nn.Module):
             raise ValueError(
                 f"x must have shape ({ops.num_verts}, {self.C_in}) (vertices of ops, C_in), got {got}"
             )
+        check_finite(x, "x", LOG_HINT)
         h = self.first_lin(x)
         for block in self.blocks:
             h = block(h, ops)

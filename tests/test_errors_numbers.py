@@ -1,0 +1,193 @@
+"""Non-finite and out-of-type numbers in fields, times, widths and settings give a clear error,
+never a NaN, an Inf or an exception from deep inside (the cases a review found)."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from conftest import kuhn_mesh
+
+import torchcotan as tc
+from torchcotan.quality import dihedral_angles
+
+NAN, INF = float("nan"), float("inf")
+
+
+@pytest.fixture(scope="module")
+def tris() -> tuple[torch.Tensor, torch.Tensor]:
+    return kuhn_mesh(2, k=3)
+
+
+@pytest.fixture(scope="module")
+def ops_with_unused_vertex(tris: tuple[torch.Tensor, torch.Tensor]) -> tc.Operators:
+    verts, faces = tris
+    verts = torch.cat([verts, torch.tensor([[5.0, 5.0]], dtype=verts.dtype)])
+    return tc.compute_operators(verts, faces, k=6).to(dtype=torch.float32)
+
+
+def test_network_and_diffusion_reject_non_finite_features(
+    ops_with_unused_vertex: tc.Operators,
+) -> None:
+    ops = ops_with_unused_vertex
+    hks = tc.heat_kernel_signature(ops.evals, ops.evecs, 4, mass=ops.mass)
+    assert float(hks[-1].abs().max()) == 0.0  # the unused vertex: its log is -inf
+    net = tc.nn.DiffusionNet(4, 3, C_width=8, N_block=1)
+    with pytest.raises(ValueError, match=r"x must be finite, got 4 NaN or Inf .*clamp_min"):
+        net(hks.log(), ops)
+    out = net(hks.clamp_min(1e-12).log(), ops)  # the README's recipe
+    assert bool(torch.isfinite(out).all())
+    diffusion = tc.nn.LearnedDiffusion(4)
+    x = torch.ones(ops.num_verts, 4)
+    x[0, 1] = NAN
+    with pytest.raises(ValueError, match="x must be finite, got 1 NaN"):
+        diffusion(x, ops)
+
+
+@pytest.mark.parametrize("method", ["spectral", "implicit"])
+@pytest.mark.parametrize("value", [NAN, INF, -1.0])
+def test_diffusion_times_must_be_finite_and_non_negative(
+    ops_with_unused_vertex: tc.Operators, method: str, value: float
+) -> None:
+    ops = ops_with_unused_vertex
+    t = torch.tensor([0.1, value])
+    with pytest.raises(ValueError, match="diffusion times t must be finite and >= 0"):
+        tc.functional.diffuse(torch.ones(ops.num_verts, 2), t, ops, method)
+
+
+def test_operators_convert_to_floating_dtypes_only(ops_with_unused_vertex: tc.Operators) -> None:
+    for bad in (torch.int32, torch.bool, "float32"):
+        with pytest.raises(TypeError, match=r"dtype must be a floating point torch\.dtype"):
+            ops_with_unused_vertex.to(dtype=bad)  # type: ignore[arg-type]
+    packed = tc.pack_operators([ops_with_unused_vertex])
+    with pytest.raises(TypeError, match="dtype must be a floating point"):
+        packed.to(dtype=torch.int64)
+    assert tc.pack_operators(o for o in [ops_with_unused_vertex] * 2).num_meshes == 2
+    with pytest.raises(TypeError, match="sequence of Operators, got int"):
+        tc.pack_operators(3)  # type: ignore[arg-type]
+
+
+def test_eigen_gap_and_signature_numbers(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tris
+    for gap in (-1.0, NAN, INF):
+        with pytest.raises(ValueError, match="degenerate_gap must be a finite number >= 0"):
+            tc.laplacian_eigs(verts, faces, 4, degenerate_gap=gap)
+    evals, evecs = tc.laplacian_eigs(verts, faces, 5)
+    with pytest.raises(ValueError, match="sigma must be finite"):
+        tc.wave_kernel_signature(evals, evecs, 4, sigma=NAN)
+    with pytest.raises(TypeError, match="sigma must be a float"):
+        tc.wave_kernel_signature(evals, evecs, 4, sigma="1")  # type: ignore[arg-type]
+    energies = torch.tensor([NAN, 1.0], dtype=evals.dtype)
+    with pytest.raises(ValueError, match="wave kernel energies must be finite"):
+        tc.wave_kernel_signature(evals, evecs, energies)
+    empty = torch.zeros(0, dtype=evals.dtype)
+    assert tc.wave_kernel_signature(evals, evecs, empty).shape == (verts.shape[0], 0)
+    assert tc.heat_kernel_signature(evals, evecs, empty).shape == (verts.shape[0], 0)
+    bad = evals.clone()
+    bad[2] = NAN
+    for signature in (tc.heat_kernel_signature, tc.wave_kernel_signature):
+        with pytest.raises(ValueError, match="evals must be finite, got 1 NaN"):
+            signature(bad, evecs, 3)
+    a = tc.heat_kernel_signature(evals, evecs, np.int64(3))
+    torch.testing.assert_close(a, tc.heat_kernel_signature(evals, evecs, 3))
+
+
+def test_smoothing_and_solves_check_fields_and_factors(
+    tris: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    verts, faces = tris
+    with pytest.raises(ValueError, match="taubin_mu must be finite"):
+        tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu=NAN)
+    with pytest.raises(TypeError, match="taubin_mu must be a number, got str"):
+        tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu="a")  # type: ignore[arg-type]
+    X = torch.ones(verts.shape[0], 2, dtype=verts.dtype)
+    X[3, 1] = INF
+    with pytest.raises(ValueError, match="X must be finite, got 1 NaN or Inf"):
+        tc.laplacian_smoothing(verts, faces, "explicit", X=X)
+    with pytest.raises(ValueError, match="X must be finite"):
+        tc.apply_laplacian(verts, faces, X)
+    with pytest.raises(ValueError, match="B must be finite"):
+        tc.solve_shifted(verts, faces, X, 0.1)
+    with pytest.raises(TypeError, match="t must be a number or a one-element tensor, got str"):
+        tc.solve_shifted(verts, faces, X, "a")  # type: ignore[arg-type]
+    Y = tc.solve_shifted(verts, faces, torch.ones_like(X), np.float32(0.1))  # numpy numbers
+    assert bool(torch.isfinite(Y).all())
+    # a NaN time makes the matrix NaN: said so, not an IndexError from the pivot report
+    mesh = tc.SimplexMesh(faces, verts.shape[0])
+    values = mesh.shifted_values(verts, torch.tensor(1.0, dtype=verts.dtype), "lumped")
+    with pytest.raises(ValueError, match="matrix's values must be finite"):
+        tc.linalg.cholesky.CholeskyFactor.on_pattern(mesh.pattern, values * NAN)
+
+
+def test_empty_meshes_are_said_or_solved() -> None:
+    verts = torch.zeros(0, 3, dtype=torch.float64)
+    faces = torch.zeros(0, 3, dtype=torch.int64)
+    for method in ("explicit", "implicit", "taubin"):
+        with pytest.raises(ValueError, match="needs at least one simplex"):
+            tc.laplacian_smoothing(verts, faces, method)
+    assert tc.solve_shifted(verts, faces, torch.zeros(0, 2, dtype=torch.float64), 1.0).shape == (
+        0,
+        2,
+    )
+
+
+def test_num_verts_takes_integers_of_every_kind() -> None:
+    faces = torch.tensor([[0, 1, 2]])
+    for count in (np.int64(4), torch.tensor(4), 4):
+        assert tc.SimplexMesh(faces, num_verts=count).num_verts == 4  # type: ignore[arg-type]
+    for bad in (4.0, "4", True, torch.tensor([4])):
+        with pytest.raises(ValueError, match="num_verts must be a non-negative int"):
+            tc.SimplexMesh(faces, num_verts=bad)  # type: ignore[arg-type]
+
+
+def test_float32_operators_that_overflow_are_said(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tris
+    big = torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1) * 1e20
+    with pytest.raises(ValueError, match=r"operators of this mesh overflow torch\.float32"):
+        tc.compute_operators(big.float(), faces, k=4)
+    tiny = big * 1e-40
+    with pytest.raises(ValueError, match=r"overflow torch\.float32 .*rescale the mesh"):
+        tc.compute_operators(tiny.float(), faces, k=4)
+    ops = tc.compute_operators(big, faces, k=4)  # float64 holds them
+    assert bool(torch.isfinite(ops.mass).all()) and bool(torch.isfinite(ops.evals).all())
+
+
+def test_half_precision_laplacian_products(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tris
+    X = torch.linspace(0, 1, verts.shape[0], dtype=torch.float64)[:, None]
+    want = tc.apply_laplacian(verts, faces, X)
+    for dtype in (torch.float16, torch.bfloat16):
+        got = tc.apply_laplacian(verts.to(dtype), faces, X.to(dtype))
+        assert got.dtype == dtype
+        torch.testing.assert_close(
+            got.double(), want, rtol=0.05, atol=0.05 * float(want.abs().max())
+        )
+
+
+def test_dihedral_angles_check_verts_and_zero_degenerate_simplices() -> None:
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0]], dtype=torch.float64)
+    faces = torch.tensor([[0, 1, 2], [0, 0, 1], [0, 1, 3]])  # proper, repeated vertex, collinear
+    angles = dihedral_angles(verts, faces)
+    assert bool(torch.isfinite(angles).all())
+    # pairs (0, 1), (0, 2), (1, 2): the angles at vertices 2, 1 and 0
+    want = torch.tensor([math.pi / 4, math.pi / 4, math.pi / 2], dtype=torch.float64)
+    torch.testing.assert_close(angles[0], want)
+    assert float(angles[1:].abs().max()) == 0.0
+    with pytest.raises(ValueError, match="index out of range"):
+        dihedral_angles(verts[:2], faces)
+    with pytest.raises(TypeError, match=r"verts must be a torch\.Tensor, got ndarray"):
+        dihedral_angles(verts.numpy(), faces)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="verts must be finite"):
+        dihedral_angles(verts * NAN, faces)
+
+
+def test_robust_laplacian_takes_a_face_of_one_vertex_without_warnings() -> None:
+    verts, faces = kuhn_mesh(2, k=3)
+    verts = torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's 0 / 0 warning included
+        L, M = tc.robust_laplacian(verts, torch.cat([faces, torch.tensor([[2, 2, 2]])]))
+    assert bool(torch.isfinite(L.to_dense()).all()) and bool(torch.isfinite(M.to_dense()).all())
