@@ -191,3 +191,14 @@ def test_robust_laplacian_takes_a_face_of_one_vertex_without_warnings() -> None:
         warnings.simplefilter("error")  # numpy's 0 / 0 warning included
         L, M = tc.robust_laplacian(verts, torch.cat([faces, torch.tensor([[2, 2, 2]])]))
     assert bool(torch.isfinite(L.to_dense()).all()) and bool(torch.isfinite(M.to_dense()).all())
+
+
+def test_finiteness_check_is_exact_where_the_sum_overflows_or_cancels() -> None:
+    from torchcotan._checks import check_finite
+
+    big = torch.full((10,), 3e38)  # finite, but its float32 sum overflows
+    assert check_finite(big, "x") is big
+    assert check_finite(torch.full((4,), 6e4, dtype=torch.float16), "x").shape == (4,)
+    both = torch.tensor([1.0, INF, -INF])  # the sum is NaN, not Inf: still caught
+    with pytest.raises(ValueError, match="x must be finite, got 2 NaN or Inf entries"):
+        check_finite(both, "x")
