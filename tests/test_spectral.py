@@ -605,6 +605,18 @@ def test_ldl_factor_solves_and_counts_the_negative_eigenvalues() -> None:
     np.testing.assert_array_equal(F.solve_numpy(B), before)
     assert eigsh.count_below(L, M, tau, F) == i + 1
     np.testing.assert_array_equal(F.solve_numpy(B), before)
+    # M diagonal: the same count from F's matrix with its diagonal replaced, for every shift
+    m = M.diagonal()
+    gaps = np.flatnonzero(np.diff(w[:40]) > 1e-3 * w[39])  # tau between distinct eigenvalues
+    assert gaps.size >= 4
+    for j in gaps[:4]:
+        between = 0.5 * (w[j] + w[j + 1])
+        assert F.inertia_with_diagonal(L.diagonal() - between * m) == j + 1
+        assert eigsh.count_below(L, M, between, F) == j + 1
+    np.testing.assert_array_equal(F.solve_numpy(B), before)
+    with pytest.raises(ZeroPivotError):
+        F.inertia_with_diagonal(L.diagonal())  # L itself: singular
+    assert F.inertia_with_diagonal(m[:-1]) is None  # not a diagonal of A
     # another pattern (one more entry): a factor of its own, F untouched
     extra = scipy.sparse.csr_matrix(([1e-9, 1e-9], ([0, 5], [5, 0])), shape=A.shape)
     assert 5 not in L.getrow(0).indices  # not in L's pattern

@@ -373,13 +373,22 @@ def count_below(L: Any, M: Any, tau: float, ldl: LDLFactor | None = None) -> int
     minimum-degree ordering (D the diagonal of its U). None where that is not symmetric either (a
     zero pivot made SuperLU pivot off the diagonal), fails, or meets a pivot at the rounding
     level (``PIVOT_TOL``: tau at an eigenvalue, where the sign is noise): no count, rather than
-    a wrong one. ``ldl``: a QDLDL factor of a matrix of the same pattern (``L - sigma M``),
-    whose ordering and symbolic analysis are reused (``LDLFactor.inertia_of``)."""
-    A = L - tau * M
+    a wrong one. ``ldl``: the QDLDL factor of ``L - sigma M``, whose ordering and symbolic
+    analysis are reused (``LDLFactor.inertia_of``, and ``inertia_with_diagonal`` where M is
+    diagonal)."""
     try:
-        return LDLFactor(A).negative_pivots() if ldl is None else ldl.inertia_of(A)
+        if ldl is not None:
+            # where M is diagonal, L - tau M differs from ldl's L - sigma M on the diagonal only
+            diag = mass_diagonal(M)
+            if diag is not None:
+                count = ldl.inertia_with_diagonal(L.diagonal() - tau * diag)
+                if count is not None:
+                    return count
+            return ldl.inertia_of(L - tau * M)
+        return LDLFactor(L - tau * M).negative_pivots()
     except ZeroPivotError:
         pass
+    A = L - tau * M
     A = sp.csc_matrix(A)
     try:
         lu = sla.splu(
