@@ -189,8 +189,9 @@ def test_bad_arguments_exit_2(
 def test_features_out_must_be_a_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "file"
     out.write_text("keep")
-    assert main(["features", "--out", str(out)]) == 2
-    assert "--out must be a folder, got the file" in capsys.readouterr().err
+    for target in (out, out / "sub", Path("/dev/null")):
+        assert main(["features", "--out", str(target)]) == 2
+        assert "--out must be a folder, got" in capsys.readouterr().err
     assert out.read_text() == "keep"
 
 

@@ -66,6 +66,9 @@ def test_operators_convert_to_floating_dtypes_only(ops_with_unused_vertex: tc.Op
     with pytest.raises(TypeError, match="dtype must be a floating point"):
         packed.to(dtype=torch.int64)
     assert tc.pack_operators(o for o in [ops_with_unused_vertex] * 2).num_meshes == 2
+    # the dtype alone, positionally, as for tensors
+    assert ops_with_unused_vertex.to(torch.float64).mass.dtype == torch.float64
+    assert packed.to(torch.float64).evecs.dtype == torch.float64
     with pytest.raises(TypeError, match="sequence of Operators, got int"):
         tc.pack_operators(3)  # type: ignore[arg-type]
 
@@ -78,8 +81,14 @@ def test_eigen_gap_and_signature_numbers(tris: tuple[torch.Tensor, torch.Tensor]
     evals, evecs = tc.laplacian_eigs(verts, faces, 5)
     with pytest.raises(ValueError, match="sigma must be finite"):
         tc.wave_kernel_signature(evals, evecs, 4, sigma=NAN)
-    with pytest.raises(TypeError, match="sigma must be a float"):
+    with pytest.raises(TypeError, match="sigma must be a number, got str"):
         tc.wave_kernel_signature(evals, evecs, 4, sigma="1")  # type: ignore[arg-type]
+    # numbers of every kind: numpy's, one-element tensors
+    a = tc.wave_kernel_signature(evals, evecs, 4, sigma=0.5)
+    for sigma in (np.float32(0.5), torch.tensor(0.5), torch.tensor([0.5])):
+        torch.testing.assert_close(tc.wave_kernel_signature(evals, evecs, 4, sigma=sigma), a)  # type: ignore[arg-type]
+    gap = tc.laplacian_eigs(verts, faces, 4, degenerate_gap=torch.tensor(1e-9)).evals
+    torch.testing.assert_close(gap, tc.laplacian_eigs(verts, faces, 4).evals)
     energies = torch.tensor([NAN, 1.0], dtype=evals.dtype)
     with pytest.raises(ValueError, match="wave kernel energies must be finite"):
         tc.wave_kernel_signature(evals, evecs, energies)
@@ -103,6 +112,14 @@ def test_smoothing_and_solves_check_fields_and_factors(
         tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu=NAN)
     with pytest.raises(TypeError, match="taubin_mu must be a number, got str"):
         tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu="a")  # type: ignore[arg-type]
+    taubin = tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu=-1)
+    for mu in (np.int64(-1), torch.tensor(-1), torch.tensor(-1.0)):
+        torch.testing.assert_close(
+            tc.laplacian_smoothing(verts, faces, "taubin", taubin_mu=mu),  # type: ignore[arg-type]
+            taubin,
+        )
+    step = tc.laplacian_smoothing(verts, faces, "explicit", step=np.float32(0.01))
+    torch.testing.assert_close(step, tc.laplacian_smoothing(verts, faces, "explicit", step=0.01))
     X = torch.ones(verts.shape[0], 2, dtype=verts.dtype)
     X[3, 1] = INF
     with pytest.raises(ValueError, match="X must be finite, got 1 NaN or Inf"):
@@ -111,7 +128,7 @@ def test_smoothing_and_solves_check_fields_and_factors(
         tc.apply_laplacian(verts, faces, X)
     with pytest.raises(ValueError, match="B must be finite"):
         tc.solve_shifted(verts, faces, X, 0.1)
-    with pytest.raises(TypeError, match="t must be a number or a one-element tensor, got str"):
+    with pytest.raises(TypeError, match="t must be a number, got str"):
         tc.solve_shifted(verts, faces, X, "a")  # type: ignore[arg-type]
     Y = tc.solve_shifted(verts, faces, torch.ones_like(X), np.float32(0.1))  # numpy numbers
     assert bool(torch.isfinite(Y).all())
@@ -151,6 +168,9 @@ def test_float32_operators_that_overflow_are_said(tris: tuple[torch.Tensor, torc
     tiny = big * 1e-40
     with pytest.raises(ValueError, match=r"overflow torch\.float32 .*rescale the mesh"):
         tc.compute_operators(tiny.float(), faces, k=4)
+    tets, cells = kuhn_mesh(3, k=2)
+    with pytest.raises(ValueError, match=r"operators of this mesh underflow torch\.float32"):
+        tc.compute_operators((tets * 1e-15).float(), cells, k=4)  # masses of 1e-46
     ops = tc.compute_operators(big, faces, k=4)  # float64 holds them
     assert bool(torch.isfinite(ops.mass).all()) and bool(torch.isfinite(ops.evals).all())
 
@@ -176,6 +196,15 @@ def test_dihedral_angles_check_verts_and_zero_degenerate_simplices() -> None:
     want = torch.tensor([math.pi / 4, math.pi / 4, math.pi / 2], dtype=torch.float64)
     torch.testing.assert_close(angles[0], want)
     assert float(angles[1:].abs().max()) == 0.0
+    # a thin triangle is not degenerate (relative volume 1e-11 >> 8 eps): its angles are
+    # accurate (an inverse of its Gram matrix lost them: 0, 0, pi), pi at vertex 2
+    thin = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0.5, 1e-11, 0]], dtype=torch.float64)
+    torch.testing.assert_close(
+        dihedral_angles(thin, torch.tensor([[0, 1, 2]])),
+        torch.tensor([[math.pi, 0.0, 0.0]], dtype=torch.float64),
+        atol=1e-9,
+        rtol=0,
+    )
     with pytest.raises(ValueError, match="index out of range"):
         dihedral_angles(verts[:2], faces)
     with pytest.raises(TypeError, match=r"verts must be a torch\.Tensor, got ndarray"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import operator
 from typing import Any
 
@@ -53,6 +54,22 @@ def check_num_verts(num_verts: Any) -> int:
     if count < 0:
         raise ValueError(f"num_verts must be a non-negative int, got {num_verts!r}")
     return count
+
+
+def check_real(value: Any, name: str) -> float:
+    """A real number argument as a float: Python and numpy reals and one-element real tensors
+    (any dtype but bool and complex) are taken; bools and anything else raise a TypeError."""
+    if isinstance(value, Tensor):
+        if value.dtype == torch.bool or value.is_complex():
+            raise TypeError(f"{name} must be a real number, got a {value.dtype} tensor")
+        if value.numel() != 1:
+            raise ValueError(
+                f"{name} must be a number or a one-element tensor, got shape {tuple(value.shape)}"
+            )
+        return float(value.detach())
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {_describe(value)}")
+    return float(value)
 
 
 def check_int(value: Any, name: str) -> int:

@@ -70,9 +70,14 @@ class Operators:
         )
 
     def to(
-        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+        self,
+        device: torch.device | str | torch.dtype | None = None,
+        dtype: torch.dtype | None = None,
     ) -> Operators:
-        """A copy on ``device`` and/or with floating tensors of ``dtype``."""
+        """A copy on ``device`` and/or with floating tensors of ``dtype`` (``ops.to(dtype)``
+        also works, as for tensors)."""
+        if isinstance(device, torch.dtype):
+            device, dtype = None, device
         return Operators(
             pattern=self.pattern.to(device) if device is not None else self.pattern,
             **_moved(self, ("mass", "L_values", "evals", "evecs", *_OPTIONAL), device, dtype),
@@ -175,9 +180,14 @@ class PackedOperators:
         )
 
     def to(
-        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+        self,
+        device: torch.device | str | torch.dtype | None = None,
+        dtype: torch.dtype | None = None,
     ) -> PackedOperators:
-        """A copy on ``device`` and/or with floating tensors of ``dtype``."""
+        """A copy on ``device`` and/or with floating tensors of ``dtype`` (``ops.to(dtype)``
+        also works, as for tensors)."""
+        if isinstance(device, torch.dtype):
+            device, dtype = None, device
         names = (
             "mass",
             "L_values",

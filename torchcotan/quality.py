@@ -9,8 +9,8 @@ import torch
 from torch import Tensor
 
 from ._checks import check_simplices, check_verts
+from .functional.gradients import _barycentric
 from .functional.robust import robust_triangulation, unmargined_simplices
-from .kernels.edges import degeneracy_tol
 from .simplex_mesh import SimplexMesh
 from .topology import repeats_a_vertex, simplex_facets, vertex_components
 
@@ -58,9 +58,10 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
     """(S, n(n+1)/2) angles in radians between each pair of facets of each simplex (n >= 2).
 
     With ``P_ab = grad(lambda_a) . grad(lambda_b)`` (barycentric gradients), the interior
-    dihedral angle at the face opposite vertices a and b is ``arccos(-P_ab / sqrt(P_aa P_bb))``.
-    Degenerate simplices (relative volume at or below ``degeneracy_tol``, a repeated vertex
-    included) get angles 0, the worst value; ``mesh_report`` leaves them out.
+    dihedral angle at the face opposite vertices a and b is ``arccos(-P_ab / sqrt(P_aa P_bb))``
+    (pairs in ``torch.triu_indices`` order: (0, 1), (0, 2), ..). Degenerate simplices (the
+    kernels' rule: zero volume, a repeated vertex included) get angles 0, the worst value;
+    ``mesh_report`` leaves them out.
     """
     if not isinstance(verts, Tensor):
         raise TypeError(f"verts must be a torch.Tensor, got {type(verts).__name__}")
@@ -71,21 +72,16 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
     if n < 2:
         raise ValueError(f"dihedral angles need simplices of dimension n >= 2, got n = {n}")
     v, _ = check_verts(verts, verts.shape[0], n)
-    x = v[0].double()[simplices]  # (S, n+1, m)
-    E = x[:, 1:] - x[:, :1]  # (S, n, m)
-    G = E @ E.transpose(1, 2)
-    rel = torch.linalg.det(G).clamp_min(0.0).sqrt() / E.norm(dim=2).prod(1)
-    degenerate = ~(rel > degeneracy_tol(torch.float64))  # NaN (a zero edge) included
-    Ginv = torch.linalg.pinv(G, hermitian=True)
-    P = torch.zeros(len(simplices), n + 1, n + 1, dtype=torch.float64)
-    P[:, 1:, 1:] = Ginv
-    P[:, 0, 1:] = -Ginv.sum(1)
-    P[:, 1:, 0] = -Ginv.sum(2)
-    P[:, 0, 0] = Ginv.sum((1, 2))
+    # the kernels' barycentric gradients (modified Gram-Schmidt: accurate on thin simplices,
+    # where an inverse of the Gram matrix loses its small eigenvalue), zero on degenerate ones
+    mesh = SimplexMesh(simplices, verts.shape[0])
+    g = _barycentric(v.double(), mesh)[0]  # (S, n + 1, m)
+    norm = g.norm(dim=2, keepdim=True)
+    u = g / norm.clamp_min(1e-300)
     a, b = torch.triu_indices(n + 1, n + 1, 1)
-    d = torch.diagonal(P, dim1=1, dim2=2)
-    cos = -P[:, a, b] / (d[:, a] * d[:, b]).sqrt()
+    cos = -(u[:, a] * u[:, b]).sum(-1)
     angles = torch.arccos(cos.clamp(-1.0, 1.0))
+    degenerate = (norm[:, :, 0] == 0).any(1)
     return torch.where(degenerate[:, None], 0.0, angles)
 
 

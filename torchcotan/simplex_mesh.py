@@ -8,7 +8,6 @@ L's pattern); the algorithms built on it (smoothing, spectra, diffusion, regular
 from __future__ import annotations
 
 import functools
-import numbers
 from typing import NamedTuple
 
 import torch
@@ -19,6 +18,7 @@ from ._checks import (
     check_field,
     check_mass_kind,
     check_num_verts,
+    check_real,
     check_simplices,
     check_sq_lengths,
     check_verts,
@@ -326,9 +326,7 @@ class SimplexMesh:
         """
         if isinstance(t, Tensor) and t.numel() != 1:
             raise ValueError(f"t must be a scalar, got shape {tuple(t.shape)}")
-        if not isinstance(t, Tensor) and (isinstance(t, bool) or not isinstance(t, numbers.Real)):
-            raise TypeError(f"t must be a number or a one-element tensor, got {type(t).__name__}")
-        value = float(t.detach()) if isinstance(t, Tensor) else float(t)
+        value = check_real(t, "t")
         if not value > 0 or value == float("inf"):  # NaN fails the first test
             raise ValueError(
                 f"t must be positive and finite (M + t L is then positive definite), got {value}"

@@ -164,12 +164,12 @@ def compute_operators(
                 mass = pattern.matvec(mass, mass.new_ones(mesh.num_verts))
         M = mass_values if mass_values is not None else pattern.diagonal_values(mass)
         evals, evecs = pattern_eigs(pattern, L_values, M, k)[:2]
+        if verts.dtype != torch.float64:
+            _check_representable(verts, L_values, mass, evals, evecs, mass_values)
         L_values, mass = L_values.to(verts.dtype), mass.to(verts.dtype)
         evals, evecs = evals.to(verts.dtype), evecs.to(verts.dtype)
         if mass_values is not None:
             mass_values = mass_values.to(verts.dtype)
-        if verts.dtype != torch.float64:
-            _check_representable(verts, L_values, mass, evals, mass_values)
         grad = frames = None
         if gradients:
             frames = _frames(work, mesh)
@@ -193,14 +193,20 @@ def compute_operators(
     return ops
 
 
-def _check_representable(verts: Tensor, *operators: Tensor | None) -> None:
-    """The operators, computed in float64, must fit verts' dtype (a float32 mesh of huge or tiny
-    coordinates has masses or eigenvalues beyond float32's range)."""
-    if all(bool(torch.isfinite(t).all()) for t in operators if t is not None):
+def _check_representable(verts: Tensor, L: Tensor, mass: Tensor, *others: Tensor | None) -> None:
+    """The operators, computed in float64, must fit verts' dtype: a float32 mesh of huge or tiny
+    coordinates has masses, eigenvalues or eigenvectors beyond its range, or masses below its
+    smallest normal number (a tetrahedral mesh of size 1e-15: masses of 1e-45)."""
+    info = torch.finfo(verts.dtype)
+    tensors = [t for t in (L, mass, *others) if t is not None]
+    big = any(bool((t.abs() > info.max).any()) for t in tensors)
+    small = bool(((mass > 0) & (mass < info.tiny)).any())
+    if not (big or small):
         return
     extent = float(verts.detach().abs().max())
+    what = "overflow" if big else "underflow"
     raise ValueError(
-        f"the operators of this mesh overflow {verts.dtype} (coordinates up to {extent:.3g}: "
+        f"the operators of this mesh {what} {verts.dtype} (coordinates up to {extent:.3g}: "
         f"masses and eigenvalues scale with powers of the size): rescale the mesh (e.g. "
         "torchcotan.cleaning.normalize_volume) or pass float64 verts"
     )

@@ -4,12 +4,11 @@ heat decay ``exp(-lambda t)`` shared with spectral diffusion."""
 from __future__ import annotations
 
 import math
-import numbers
 
 import torch
 from torch import Tensor
 
-from .._checks import check_count_or_tensor, check_eigenpairs
+from .._checks import check_count_or_tensor, check_eigenpairs, check_real
 
 
 def positive_eigenvalues(evals: Tensor) -> Tensor:
@@ -134,8 +133,7 @@ def wave_kernel_signature(
             raise ValueError(f"wave kernel energies must be finite, got {e.detach().tolist()}")
         width = 7 * float(e.max() - e.min()) / e.numel()
     if sigma is not None:
-        if isinstance(sigma, bool) or not isinstance(sigma, numbers.Real):
-            raise TypeError(f"sigma must be a float, got {type(sigma).__name__}")
+        sigma = check_real(sigma, "sigma")
         if not math.isfinite(sigma):
             raise ValueError(f"sigma must be finite and positive, got {sigma}")
     width = width if sigma is None else sigma

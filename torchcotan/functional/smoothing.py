@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any
 
 import torch
 from torch import Tensor
 
-from .._checks import check_field
+from .._checks import check_field, check_real
 from ..linalg.cholesky import spd_solve
 from ..simplex_mesh import OperatorValues, SimplexMesh
 from ._mesh import as_mesh
@@ -164,35 +163,15 @@ def laplacian_smoothing(
 
 
 def _check_mu(mu: Any) -> None:
-    """Taubin's second factor: a finite number, or a one-element floating tensor of one."""
-    if isinstance(mu, Tensor):
-        if mu.numel() != 1 or not mu.is_floating_point():
-            raise ValueError(
-                f"taubin_mu must be a number or a one-element floating tensor, got {mu.dtype} "
-                f"of shape {tuple(mu.shape)}"
-            )
-        value = float(mu.detach())
-    elif isinstance(mu, bool) or not isinstance(mu, numbers.Real):
-        raise TypeError(f"taubin_mu must be a number, got {type(mu).__name__}")
-    else:
-        value = float(mu)
+    """Taubin's second factor: a finite number (or a one-element real tensor of one)."""
+    value = check_real(mu, "taubin_mu")
     if not math.isfinite(value):
         raise ValueError(f"taubin_mu must be finite, got {value}")
 
 
 def check_step(step: Any, name: str = "step") -> None:
-    """A smoothing step: a positive finite number, or a one-element floating tensor of one."""
-    if isinstance(step, Tensor):
-        if step.numel() != 1 or not step.is_floating_point():
-            raise ValueError(
-                f"{name} must be a number or a one-element floating tensor, got {step.dtype} "
-                f"of shape {tuple(step.shape)}"
-            )
-        value = float(step.detach())
-    elif isinstance(step, bool) or not isinstance(step, int | float):
-        raise TypeError(f"{name} must be a number, got {type(step).__name__}")
-    else:
-        value = float(step)
+    """A smoothing step: a positive finite number (or a one-element real tensor of one)."""
+    value = check_real(step, name)
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be positive and finite, got {value}")
 

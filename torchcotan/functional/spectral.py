@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -11,7 +10,7 @@ import torch
 from torch import Tensor
 from torch.autograd.function import FunctionCtx, once_differentiable
 
-from .._checks import check_int, check_mass_kind
+from .._checks import check_int, check_mass_kind, check_real
 from ..linalg.eigsh import SolveInfo, generalized_eigsh
 from ..linalg.pattern import SparsityPattern
 from ..simplex_mesh import SimplexMesh
@@ -170,16 +169,12 @@ def pattern_eigs(
     k = check_int(k, "k")
     if not 1 <= k <= pattern.num_verts:
         raise ValueError(f"k must be an int in [1, {pattern.num_verts}], got {k!r}")
-    if (
-        isinstance(degenerate_gap, bool)
-        or not isinstance(degenerate_gap, numbers.Real)
-        or not math.isfinite(degenerate_gap)
-        or degenerate_gap < 0
-    ):
-        raise ValueError(f"degenerate_gap must be a finite number >= 0, got {degenerate_gap!r}")
+    gap = check_real(degenerate_gap, "degenerate_gap")
+    if not math.isfinite(gap) or gap < 0:
+        raise ValueError(f"degenerate_gap must be a finite number >= 0, got {gap!r}")
     diag = pattern.diagonal(L.detach())
     scale = float(diag.abs().max()) if diag.numel() else 1.0
-    evals, evecs = _Eigs.apply(L, M, pattern, k, degenerate_gap * max(scale, 1e-300))
+    evals, evecs = _Eigs.apply(L, M, pattern, k, gap * max(scale, 1e-300))
     pairs = Eigenpairs(evals, evecs)
     pairs.info = _last_info[0]
     return pairs
