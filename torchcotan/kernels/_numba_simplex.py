@@ -416,8 +416,10 @@ def intrinsic_backward(sq, pa, pb, pair_index, tol, wbar, sqbar_out):  # type: i
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _tri3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
-    """(valid, vol, w01, w02, w12) for triangle s: MGS of (e1, e2), as in ``_qr``."""
+def _tri3_mgs(vb, simp, s):  # type: ignore[no-untyped-def]
+    """Modified Gram-Schmidt of triangle s's edges e1 = p1 - p0, e2 = p2 - p0, in float64:
+    (|e1|, |e2|, 1 / |e1| (0 for a zero edge), q1 = e1 / |e1|, r01 = q1 . e2, v = e2 - r01 q1,
+    |v|), as in ``_qr``."""
     i0, i1, i2 = simp[s, 0], simp[s, 1], simp[s, 2]
     x0, y0, z0 = np.float64(vb[i0, 0]), np.float64(vb[i0, 1]), np.float64(vb[i0, 2])
     ax, ay, az = vb[i1, 0] - x0, vb[i1, 1] - y0, vb[i1, 2] - z0
@@ -429,6 +431,13 @@ def _tri3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
     r01 = qx * bx + qy * by + qz * bz
     vx, vy, vz = bx - r01 * qx, by - r01 * qy, bz - r01 * qz
     r11 = math.sqrt(vx * vx + vy * vy + vz * vz)
+    return r00, nb_, i00, qx, qy, qz, r01, vx, vy, vz, r11
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _tri3(vb, simp, s, tol):  # type: ignore[no-untyped-def]
+    """(valid, vol, w01, w02, w12) for triangle s: MGS of (e1, e2), as in ``_qr``."""
+    r00, nb_, i00, _, _, _, r01, _, _, _, r11 = _tri3_mgs(vb, simp, s)
     sqrtdet = r00 * r11
     if not sqrtdet > tol * r00 * nb_:
         return False, 0.0, 0.0, 0.0, 0.0
@@ -563,10 +572,10 @@ def vertex_gradient(  # type: ignore[no-untyped-def]
     S, k = simp.shape
     n = k - 1
     m = verts.shape[1]
-    E = upper_pos.shape[0]
+    E_count = upper_pos.shape[0]
     for part in nb.prange(nparts):
         s0, s1 = _part_range(part, nparts, S)
-        E_ = np.empty((n, m))
+        E = np.empty((n, m))
         Q = np.empty((n, m))
         R = np.empty((n, n))
         T = np.empty((k, n))
@@ -574,8 +583,8 @@ def vertex_gradient(  # type: ignore[no-untyped-def]
         FG = np.empty((k, d))
         out = partial[part]
         for s in range(s0, s1):
-            _load_edges(verts, simp, s, E_)
-            _, valid = _qr(E_, Q, R, tol)
+            _load_edges(verts, simp, s, E)
+            _, valid = _qr(E, Q, R, tol)
             if not valid:
                 continue
             _inverse_rows(R, T)
@@ -601,7 +610,7 @@ def vertex_gradient(  # type: ignore[no-untyped-def]
                         p = diag_pos[ia]
                     else:
                         e = pair_edge[s, pidx[a, b]]
-                        if e == E:
+                        if e == E_count:  # a repeated vertex
                             continue
                         p = upper_pos[e] if ia < simp[s, b] else lower_pos[e]
                     for c in range(d):
@@ -616,23 +625,13 @@ def vertex_gradient_tri3(  # type: ignore[no-untyped-def]
     generic kernel's compile time, the first call's largest)."""
     nparts, d, _ = partial.shape
     S = simp.shape[0]
-    E = upper_pos.shape[0]
+    E_count = upper_pos.shape[0]
     for part in nb.prange(nparts):
         s0, s1 = _part_range(part, nparts, S)
         G = np.empty((3, 3))
         out = partial[part]
         for s in range(s0, s1):
-            i0, i1, i2 = simp[s, 0], simp[s, 1], simp[s, 2]
-            x0, y0, z0 = verts[i0, 0], verts[i0, 1], verts[i0, 2]
-            ax, ay, az = verts[i1, 0] - x0, verts[i1, 1] - y0, verts[i1, 2] - z0
-            bx, by, bz = verts[i2, 0] - x0, verts[i2, 1] - y0, verts[i2, 2] - z0
-            r00 = math.sqrt(ax * ax + ay * ay + az * az)
-            nb_ = math.sqrt(bx * bx + by * by + bz * bz)
-            i00 = 1.0 / r00 if r00 > 0.0 else 0.0
-            qx, qy, qz = ax * i00, ay * i00, az * i00
-            r01 = qx * bx + qy * by + qz * bz
-            vx, vy, vz = bx - r01 * qx, by - r01 * qy, bz - r01 * qz
-            r11 = math.sqrt(vx * vx + vy * vy + vz * vz)
+            r00, nb_, i00, qx, qy, qz, r01, vx, vy, vz, r11 = _tri3_mgs(verts, simp, s)
             if not r00 * r11 > tol * r00 * nb_:
                 continue
             u11 = 1.0 / r11
@@ -657,11 +656,13 @@ def vertex_gradient_tri3(  # type: ignore[no-untyped-def]
                 if w == 0.0:
                     continue
                 for b in range(3):
+                    # the entry's position as in vertex_gradient, written out: an inline helper
+                    # shared by the two made this loop twice as slow (0.9 -> 1.9 ms a mesh)
                     if b == a:
                         p = diag_pos[ia]
                     else:
                         e = pair_edge[s, pidx[a, b]]
-                        if e == E:
+                        if e == E_count:  # a repeated vertex
                             continue
                         p = upper_pos[e] if ia < simp[s, b] else lower_pos[e]
                     for c in range(d):
