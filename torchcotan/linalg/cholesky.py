@@ -212,8 +212,8 @@ def spd_solve(
     if B.ndim not in (1, 2) or B.shape[0] != V:
         raise ValueError(f"B must have shape ({V},) or ({V}, C), got {tuple(B.shape)}")
     check_finite(B, "B")
-    if V == 0:  # the empty system
-        return B + 0.0 * values.sum()
+    if V == 0:  # the empty system: its solution is as empty as B
+        return B.clone()
     if factor is None:
         factor = (
             cached_factor(pattern, values, slot)
