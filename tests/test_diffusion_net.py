@@ -136,6 +136,30 @@ def test_errors_name_the_argument() -> None:
         net(np.zeros((16, 3), dtype=np.float32), ops.to(dtype=torch.float32))  # type: ignore[arg-type]
     with pytest.raises(TypeError, match=r"ops must be Operators, PackedOperators"):
         net(torch.zeros(16, 3), "ops")  # type: ignore[arg-type]
+    # x of another dtype than the parameters: named, with the two ways out
+    with pytest.raises(
+        TypeError,
+        match=r"x is torch.float64 but the parameters of the DiffusionNet are torch.float32: convert one, e.g. net.to\(torch.float64\)",
+    ):
+        net(torch.zeros(16, 3, dtype=torch.float64), ops)
+    block = net.blocks[0]
+    with pytest.raises(
+        TypeError, match=r"x is torch.float64 but the parameters of the DiffusionNetBlock"
+    ):
+        block(torch.zeros(16, 4, dtype=torch.float64), ops)
+    assert block.gradient_features is not None
+    with pytest.raises(
+        TypeError, match=r"grads is torch.float64 but the parameters of the SpatialGradientFeatures"
+    ):
+        block.gradient_features(torch.zeros(16, 2, 4, dtype=torch.float64), True)
+    with pytest.raises(TypeError, match=r"grads must be a floating point torch.Tensor"):
+        block.gradient_features(np.zeros((16, 2, 4)), True)  # type: ignore[arg-type]
+    # under autocast the dtypes may differ: it casts them
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert net(torch.zeros(16, 3, dtype=torch.bfloat16), ops.to(dtype=torch.float32)).shape == (
+            16,
+            2,
+        )
     bare = tc.compute_operators(verts, tris, k=6, gradients=False).to(dtype=torch.float32)
     with pytest.raises(ValueError, match=r"with_gradient_features needs the gradient operator"):
         net(torch.zeros(16, 3), bare)

@@ -71,6 +71,16 @@ def test_operators_convert_to_floating_dtypes_only(ops_with_unused_vertex: tc.Op
     assert packed.to(torch.float64).evecs.dtype == torch.float64
     with pytest.raises(TypeError, match="sequence of Operators, got int"):
         tc.pack_operators(3)  # type: ignore[arg-type]
+    # a device this build cannot allocate on, or no device at all: said, before any copy
+    for bad_device in ("nowhere", 3.5):
+        with pytest.raises(ValueError, match=r"device must be a torch\.device or a string"):
+            ops_with_unused_vertex.to(bad_device)  # type: ignore[arg-type]
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="device 'cuda' is not available here"):
+            ops_with_unused_vertex.to("cuda")
+        with pytest.raises(ValueError, match="device 'cuda' is not available here"):
+            packed.to(device="cuda")
+    assert ops_with_unused_vertex.to("cpu").mass.device.type == "cpu"
 
 
 def test_eigen_gap_and_signature_numbers(tris: tuple[torch.Tensor, torch.Tensor]) -> None:

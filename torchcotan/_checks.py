@@ -179,6 +179,42 @@ def check_floating(x: Any, name: str = "x") -> Tensor:
     return x
 
 
+def check_like_params(x: Tensor, param: Tensor, name: str, owner: str, var: str) -> None:
+    """x must have the dtype and device of a module's parameters (``param``): a TypeError or
+    ValueError naming both, instead of torch's message from deep inside a product. ``owner``
+    names the module's class, ``var`` a variable for it in the hint. Under an enabled autocast
+    the dtypes may differ (autocast casts them)."""
+    if x.device != param.device:
+        raise ValueError(
+            f"{name} is on {x.device} but the parameters of the {owner} are on "
+            f"{param.device}: move one, e.g. {var}.to({str(x.device)!r})"
+        )
+    if x.dtype != param.dtype and not torch.is_autocast_enabled(x.device.type):
+        raise TypeError(
+            f"{name} is {x.dtype} but the parameters of the {owner} are {param.dtype}: "
+            f"convert one, e.g. {var}.to({x.dtype}) or {name}.to({param.dtype})"
+        )
+
+
+def check_device(device: Any) -> torch.device | None:
+    """A device that this torch build can allocate on (None passes): a ValueError that says so
+    where it cannot (``"cuda"`` on a CPU build, an unknown string), instead of torch's
+    AssertionError from the first copy."""
+    if device is None:
+        return None
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(
+            f"device must be a torch.device or a string such as 'cpu' or 'cuda:0', got {device!r}"
+        ) from None
+    try:
+        torch.empty(0, device=dev)
+    except (RuntimeError, AssertionError) as err:
+        raise ValueError(f"device {str(dev)!r} is not available here: {err}") from None
+    return dev
+
+
 LOG_HINT = (
     " (the log of a signature that is 0, as the HKS of a vertex without simplices is, gives "
     "-inf: clamp before the log, e.g. hks.clamp_min(1e-12).log())"

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from ._checks import check_device
 from .linalg.pattern import SparsityPattern
 
 _OPTIONAL = ("grad_values", "frames", "simplices", "mass_values")
@@ -78,6 +79,7 @@ class Operators:
         also works, as for tensors)."""
         if isinstance(device, torch.dtype):
             device, dtype = None, device
+        device = check_device(device)
         return Operators(
             pattern=self.pattern.to(device) if device is not None else self.pattern,
             **_moved(self, ("mass", "L_values", "evals", "evecs", *_OPTIONAL), device, dtype),
@@ -188,6 +190,7 @@ class PackedOperators:
         also works, as for tensors)."""
         if isinstance(device, torch.dtype):
             device, dtype = None, device
+        device = check_device(device)
         names = (
             "mass",
             "L_values",

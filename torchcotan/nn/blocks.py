@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .._checks import check_floating
+from .._checks import check_floating, check_like_params
 from ..functional.gradients import apply_vertex_gradient
 from ..operators import Operators, PackedOperators, pack_operators
 from ._mlp import dropout_keep, mini_mlp
@@ -116,6 +116,9 @@ class DiffusionNetBlock(nn.Module):
 
     def forward(self, x: Tensor, ops: Operators | PackedOperators | Sequence[Operators]) -> Tensor:
         check_floating(x, "x")
+        first = self.mlp[0]
+        assert isinstance(first, nn.Linear)
+        check_like_params(x, first.weight, "x", "DiffusionNetBlock", "block")
         if x.ndim not in (2, 3) or x.shape[-1] != self.C_width:
             raise ValueError(
                 f"x must have shape (V, {self.C_width}), (B, V, {self.C_width}) or packed "

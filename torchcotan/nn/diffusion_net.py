@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
-from .._checks import LOG_HINT, check_finite, check_floating
+from .._checks import LOG_HINT, check_finite, check_floating, check_like_params
 from ..operators import Operators, PackedOperators, pack_operators
 from .blocks import DiffusionNetBlock, global_pool
 
@@ -101,6 +101,7 @@ class DiffusionNet(nn.Module):
                 f"ops must be Operators, PackedOperators or a sequence of Operators, got {type(ops).__name__}"
             )
         check_floating(x, "x")
+        check_like_params(x, self.first_lin.weight, "x", "DiffusionNet", "net")
         if x.ndim != 2 or x.shape != (ops.num_verts, self.C_in):
             got = tuple(x.shape)
             raise ValueError(

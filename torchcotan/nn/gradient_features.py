@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .. import _backend
+from .._checks import check_floating, check_like_params
 
 
 class SpatialGradientFeatures(nn.Module):
@@ -46,10 +47,12 @@ class SpatialGradientFeatures(nn.Module):
         self.A_im = nn.Linear(channels, channels, bias=False) if with_rotations else None
 
     def forward(self, grads: Tensor, complex_form: bool) -> Tensor:
+        check_floating(grads, "grads")
         if grads.ndim != 3 or grads.shape[-1] != self.channels:
             raise ValueError(
                 f"grads must have shape (V, d, {self.channels}), got {tuple(grads.shape)}"
             )
+        check_like_params(grads, self.A_re.weight, "grads", "SpatialGradientFeatures", "layer")
         V, d, C = grads.shape
         if complex_form:
             if d != 2:
