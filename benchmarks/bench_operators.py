@@ -250,6 +250,24 @@ def first_call() -> None:
                 sys.exit(out.stderr)
             imp, call = out.stdout.split()
             print(f"first call, {what}: import {imp} s, first compute_operators {call} s")
+    with tempfile.TemporaryDirectory() as cache:  # the README's set-up: `torchcotan compile`
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        t0 = time.perf_counter()
+        command = [sys.executable, "-m", "torchcotan", "compile", "--quiet"]
+        done = subprocess.run(command, env=env, capture_output=True, text=True)
+        if done.returncode:
+            sys.exit(done.stderr)
+        spent = time.perf_counter() - t0
+        out = subprocess.run(
+            [sys.executable, "-c", FIRST_CALL], env=env, capture_output=True, text=True
+        )
+        if out.returncode:
+            sys.exit(out.stderr)
+        imp, call = out.stdout.split()
+        print(
+            f"first call after `torchcotan compile` ({spent:.1f} s, once at set-up): "
+            f"import {imp} s, first compute_operators {call} s"
+        )
 
 
 def features_check(count: int | None) -> None:

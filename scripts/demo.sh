@@ -14,6 +14,8 @@ done
 cd "$(dirname "$0")/.."
 . scripts/_venv.sh
 python -m pip install --quiet -e .
+# numba's kernels into their disk cache once, so that no later call waits for a compiler
+torchcotan compile --quiet
 mkdir -p out
 # ${args[@]+...}: an empty array under `set -u` (bash < 4.4 calls it unbound)
 torchcotan info ${args[@]+"${args[@]}"}

@@ -23,7 +23,7 @@ LAYERS = [
     ["simplex_mesh", "operators"],
     ["functional", "functional.*", "packing"],
     ["nn", "nn.*", "cleaning"],
-    ["io", "quality", "features", "render", "cli", "__main__", "examples", "examples.*"],
+    ["io", "quality", "features", "render", "warmup", "cli", "__main__", "examples", "examples.*"],
 ]
 
 

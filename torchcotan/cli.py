@@ -231,7 +231,25 @@ def _parser() -> argparse.ArgumentParser:
     rend.add_argument(
         "--up", default="y", choices=["x", "y", "z"], help="vertical axis (default y)"
     )
+    comp = sub.add_parser(
+        "compile",
+        help="compile the numba kernels into their on-disk cache (once, after installing)",
+        description="Compile every numba kernel that the library's calls use, for the "
+        "signatures they use, into numba's on-disk cache, so that later processes load them "
+        "(about 0.5 s for a first compute_operators) instead of compiling on first use (6-8 s).",
+    )
+    comp.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
+
+
+def _compile(args: argparse.Namespace) -> int:
+    from .warmup import compile_kernels
+
+    seconds = compile_kernels(progress=not args.quiet)
+    for name, s in seconds.items():
+        print(f"{s:7.1f} s  {name}")
+    print(f"numba kernels compiled or loaded in {sum(seconds.values()):.1f} s (cached on disk)")
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -243,6 +261,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _info(getattr(args, "mesh", None))
         if command == "features":
             return _features(args)
+        if command == "compile":
+            return _compile(args)
         return _render(args)
     except (OSError, ValueError) as err:  # OSError: a missing file, an --out that cannot be made
         print(f"torchcotan: {err}", file=sys.stderr)
