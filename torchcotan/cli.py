@@ -236,7 +236,8 @@ def _parser() -> argparse.ArgumentParser:
         help="compile the numba kernels into their on-disk cache (once, after installing)",
         description="Compile every numba kernel that the library's calls use, for the "
         "signatures they use, into numba's on-disk cache, so that later processes load them "
-        "(about 0.5 s for a first compute_operators) instead of compiling on first use (6-8 s).",
+        "(about 0.4 s for a first compute_operators) instead of compiling on first use (5-8 s "
+        "on one core).",
     )
     comp.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser

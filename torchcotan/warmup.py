@@ -3,7 +3,7 @@
 A kernel is compiled the first time a process calls it with a new signature and then cached on
 disk by numba (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``), so every later
 process loads it in milliseconds. In a fresh environment the first ``compute_operators`` would
-otherwise spend 6-8 s compiling (one core here; 4 s on a faster one), and the first training
+otherwise spend 5-8 s compiling (one core here; 4 s on a faster one), and the first training
 step of a network a few seconds more. ``compile_kernels`` makes every library call that reaches
 a numba kernel once, on tiny meshes, for each signature the library uses (float32 and float64
 fields, every simplex kind with an unrolled kernel, the robust and intrinsic paths, the
@@ -20,6 +20,7 @@ from collections.abc import Callable
 import torch
 
 from . import nn as tcnn
+from ._backend import use_backend
 from .functional import (
     compute_operators,
     cotan_laplacian,
@@ -74,8 +75,8 @@ def _operators() -> None:
     compute_operators(quad, torch.tensor([[0, 1, 2], [0, 2, 3]]), k=2, robust=True)
     compute_operators(verts[:, :2], faces[:8], k=3)  # flat triangles in R^2
     # the eigensolvers' sparse-dense product (meshes above the dense solver's size)
-    L = compute_operators(verts, faces, k=2, gradients=False)
-    sparse_times_dense(L.pattern.scipy(L.L_values), verts.numpy())
+    ops = compute_operators(verts, faces, k=2, gradients=False)
+    sparse_times_dense(ops.pattern.scipy(ops.L_values), verts.numpy())
 
 
 def _differentiable() -> None:
@@ -140,6 +141,7 @@ def compile_kernels(progress: bool = True) -> dict[str, float]:
     for name, step in bar:
         bar.set_postfix_str(name, refresh=True)
         t0 = time.perf_counter()
-        step()
+        with use_backend("numba"):  # whatever backend the caller's context chose
+            step()
         seconds[name] = time.perf_counter() - t0
     return seconds
