@@ -156,10 +156,8 @@ def test_errors_name_the_argument() -> None:
         block.gradient_features(np.zeros((16, 2, 4)), True)  # type: ignore[arg-type]
     # under autocast the dtypes may differ: it casts them
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        assert net(torch.zeros(16, 3, dtype=torch.bfloat16), ops.to(dtype=torch.float32)).shape == (
-            16,
-            2,
-        )
+        out = net(torch.zeros(16, 3, dtype=torch.bfloat16), ops.to(dtype=torch.float32))
+    assert out.shape == (16, 2)
     bare = tc.compute_operators(verts, tris, k=6, gradients=False).to(dtype=torch.float32)
     with pytest.raises(ValueError, match=r"with_gradient_features needs the gradient operator"):
         net(torch.zeros(16, 3), bare)

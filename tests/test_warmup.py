@@ -21,22 +21,17 @@ import torchcotan as tc
 from torchcotan import warmup
 from torchcotan.io import load_mesh
 from torchcotan.kernels import numba_cpu
-import torchcotan.kernels._numba_dense, torchcotan.kernels._numba_frames
-import torchcotan.kernels._numba_simplex, torchcotan.kernels._numba_sparse
-import torchcotan.functional._intrinsic_numba
-
-MODULES = [
-    torchcotan.kernels._numba_dense, torchcotan.kernels._numba_frames,
-    torchcotan.kernels._numba_simplex, torchcotan.kernels._numba_sparse,
-    torchcotan.functional._intrinsic_numba,
-]
 
 def signatures():
+    # every numba dispatcher of the loaded torchcotan modules (serial twins included) and the
+    # signatures it holds in this process
     found = {}
-    for module in MODULES:
+    for module_name, module in list(sys.modules.items()):
+        if not module_name.startswith("torchcotan") or module is None:
+            continue
         for name, obj in vars(module).items():
             if isinstance(obj, numba.core.registry.CPUDispatcher):
-                found[module.__name__ + "." + name] = {str(s) for s in obj.signatures}
+                found[module_name + "." + name] = {str(s) for s in obj.signatures}
     for kernel, twin in numba_cpu._TWINS.items():
         found[kernel.py_func.__module__ + "." + kernel.py_func.__name__ + "_serial"] = {
             str(s) for s in twin.signatures
