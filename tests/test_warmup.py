@@ -9,6 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numba
+import pytest
+
 from torchcotan.cli import main
 
 DATA = Path(__file__).parent / "data"
@@ -78,6 +81,38 @@ def test_compile_kernels_covers_everyday_calls() -> None:
     assert out.returncode == 0, out.stderr[-3000:]
     new = json.loads(out.stdout.strip().splitlines()[-1])
     assert new == {}, f"kernels that compile_kernels does not compile: {new}"
+
+
+PARALLEL = """
+import json, sys
+import numba
+import torch
+import torchcotan as tc
+from torchcotan import warmup
+from torchcotan.io import load_mesh
+
+warmup.compile_kernels(progress=False)
+kernels = [k for module in (tc.kernels.numba_cpu.nbd, tc.kernels.numba_cpu.nbs)
+           for k in vars(module).values() if isinstance(k, numba.core.registry.CPUDispatcher)]
+before = {k.py_func.__name__: len(k.signatures) for k in kernels}
+torch.set_num_threads(2)  # torch's default on two cores: the parallel kernels of the network
+verts, faces = load_mesh(sys.argv[1] + "/spot.obj", dtype=torch.float32)
+ops = tc.compute_operators(verts, faces, k=16).to(torch.float32)
+net = tc.nn.DiffusionNet(3, 4, C_width=32, N_block=1)
+net(verts, ops).sum().backward()
+after = {k.py_func.__name__: len(k.signatures) for k in kernels}
+print(json.dumps({k: after[k] - before[k] for k in after if after[k] != before[k]}))
+"""
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba runs one thread here")  # type: ignore[attr-defined]
+def test_compile_kernels_covers_parallel_training_steps() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", PARALLEL, str(DATA)], capture_output=True, text=True, timeout=900
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    new = json.loads(out.stdout.strip().splitlines()[-1])
+    assert new == {}, f"parallel network kernels that compile_kernels does not compile: {new}"
 
 
 def test_compile_command(capsys) -> None:  # type: ignore[no-untyped-def]

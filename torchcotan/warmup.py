@@ -4,19 +4,22 @@ A kernel is compiled the first time a process calls it with a new signature and 
 disk by numba (``__pycache__`` beside the sources, or ``NUMBA_CACHE_DIR``), so every later
 process loads it in milliseconds. In a fresh environment the first ``compute_operators`` would
 otherwise spend 5-8 s compiling (one core here; 4 s on a faster one), and the first training
-step of a network a few seconds more. ``compile_kernels`` makes every library call that reaches
-a numba kernel once, on tiny meshes, for each signature the library uses (float32 and float64
-fields, every simplex kind with an unrolled kernel, the robust and intrinsic paths, the
-network's fused layers): run it once after installing, as the README's set-up commands do, or
-in a container image's build step. Numba keys its cache on the source files and the CPU: a
-changed source or another CPU model compiles again (nothing is ever loaded stale).
+step of a network 1-6 s more. ``compile_kernels`` makes every library call that reaches a numba
+kernel once, on tiny meshes, for each signature the library uses (float32 and float64 fields,
+every simplex kind with an unrolled kernel, the robust and intrinsic paths, the network's fused
+layers, and their parallel twins where numba runs several threads): run it once after
+installing, as the README's set-up commands do, or in a container image's build step. Numba
+keys its cache on the source files and the CPU: a changed source or another CPU model compiles
+again (nothing is ever loaded stale).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
+import numba
 import torch
 
 from . import nn as tcnn
@@ -31,6 +34,7 @@ from .functional import (
     simplex_volumes,
     squared_edge_lengths,
 )
+from .kernels import numba_cpu
 from .linalg.block_eigs import sparse_times_dense
 
 
@@ -117,6 +121,27 @@ def _networks() -> None:
             packed(torch.cat([verts, verts]).to(dtype), [ops, ops]).sum().backward()
 
 
+@contextmanager
+def _parallel_kernels(threads: int) -> Iterator[None]:
+    """numba's parallel kernels for any input size, on ``threads`` torch threads (both restored
+    after)."""
+    before_threads, before_work = torch.get_num_threads(), numba_cpu.PARALLEL_WORK
+    torch.set_num_threads(threads)
+    numba_cpu.PARALLEL_WORK = 0
+    try:
+        yield
+    finally:
+        numba_cpu.PARALLEL_WORK = before_work
+        torch.set_num_threads(before_threads)
+
+
+def _parallel_networks() -> None:
+    """The network steps with the parallel twins of their kernels, which training on a mesh of a
+    dataset's size (a 1,500 x 64 field is above ``PARALLEL_WORK``) runs on several threads."""
+    with _parallel_kernels(2):
+        _networks()
+
+
 STEPS: dict[str, Callable[[], None]] = {
     "operators (surfaces, tets, curves; robust, full mass)": _operators,
     "Laplacians, volumes and gradients with their backward passes": _differentiable,
@@ -126,18 +151,23 @@ STEPS: dict[str, Callable[[], None]] = {
 
 def compile_kernels(progress: bool = True) -> dict[str, float]:
     """Compile (or load) every numba kernel the library's calls use, for the signatures they
-    use, so that numba caches them on disk; returns the seconds each step took (about 35 s in
-    all on one core here, well under a second once cached).
+    use, so that numba caches them on disk; returns the seconds each step took (about 43 s in
+    all on two cores here, well under a second once cached).
 
     These are the serial kernels, which every call on one torch thread runs, and every call on
-    a mesh of a dataset's size (below ``kernels.numba_cpu.PARALLEL_WORK`` items) on any number
-    of threads. Larger inputs on several threads run parallel twins, which compile on their
-    first use (1.5-6 s each) and are cached the same way.
+    inputs below ``kernels.numba_cpu.PARALLEL_WORK`` items on any number of threads; and, where
+    numba may run more than one thread, the parallel twins of the network's kernels, which a
+    training step on a dataset's meshes reaches with torch's default threads (about 9 s more).
+    Other parallel twins (large meshes on several threads: topology, assembly, the Laplacian's
+    backward) compile on their first use, 1.5-6 s each, and are cached the same way.
     """
     from tqdm.auto import tqdm
 
+    steps = dict(STEPS)
+    if numba.config.NUMBA_NUM_THREADS > 1:  # type: ignore[attr-defined]
+        steps["DiffusionNet training steps, parallel kernels"] = _parallel_networks
     seconds: dict[str, float] = {}
-    bar = tqdm(STEPS.items(), desc="compiling kernels", unit="step", disable=not progress)
+    bar = tqdm(steps.items(), desc="compiling kernels", unit="step", disable=not progress)
     for name, step in bar:
         bar.set_postfix_str(name, refresh=True)
         t0 = time.perf_counter()
