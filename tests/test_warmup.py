@@ -74,12 +74,19 @@ print(json.dumps(new))
 """
 
 
-def test_compile_kernels_covers_everyday_calls() -> None:
+def _new_signatures(script: str) -> dict[str, object]:
+    """Run a script in a fresh process; what it printed last, as JSON: the kernels it reached
+    after ``compile_kernels`` that ``compile_kernels`` had not."""
     out = subprocess.run(
-        [sys.executable, "-c", SCRIPT, str(DATA)], capture_output=True, text=True, timeout=900
+        [sys.executable, "-c", script, str(DATA)], capture_output=True, text=True, timeout=900
     )
     assert out.returncode == 0, out.stderr[-3000:]
-    new = json.loads(out.stdout.strip().splitlines()[-1])
+    found: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    return found
+
+
+def test_compile_kernels_covers_everyday_calls() -> None:
+    new = _new_signatures(SCRIPT)
     assert new == {}, f"kernels that compile_kernels does not compile: {new}"
 
 
@@ -107,11 +114,7 @@ print(json.dumps({k: after[k] - before[k] for k in after if after[k] != before[k
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba runs one thread here")  # type: ignore[attr-defined]
 def test_compile_kernels_covers_parallel_training_steps() -> None:
-    out = subprocess.run(
-        [sys.executable, "-c", PARALLEL, str(DATA)], capture_output=True, text=True, timeout=900
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    new = json.loads(out.stdout.strip().splitlines()[-1])
+    new = _new_signatures(PARALLEL)
     assert new == {}, f"parallel network kernels that compile_kernels does not compile: {new}"
 
 
