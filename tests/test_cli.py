@@ -159,6 +159,21 @@ def test_render_errors(
     assert message in capsys.readouterr().err
 
 
+def test_render_default_k_fits_a_small_mesh(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # a tetrahedron's surface: 4 vertices, fewer than the default 64 eigenpairs
+    off = tmp_path / "tet.off"
+    rows = ["0 0 0", "1 0 0", "0 1 0", "0 0 1", "3 0 2 1", "3 0 1 3", "3 0 3 2", "3 1 2 3"]
+    off.write_text("OFF\n4 4 0\n" + "\n".join(rows) + "\n")
+    out = tmp_path / "tet.png"
+    assert main(["render", str(off), "--out", str(out), "--field", "evec:3"]) == 0
+    assert out.stat().st_size > 10_000
+    # an explicit --k is taken as asked
+    assert main(["render", str(off), "--out", str(out), "--k", "5"]) == 2
+    assert "k = 5 is more than the 4 vertices" in capsys.readouterr().err
+
+
 def test_render_creates_the_output_folders(tmp_path: Path) -> None:
     out = tmp_path / "a" / "b" / "spot.png"
     assert main(["render", "--out", str(out), "--field", "z", "--no-spectrum"]) == 0

@@ -147,6 +147,9 @@ def _features(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+RENDER_K = 64  # render's default number of eigenpairs
+
+
 def _render(args: argparse.Namespace) -> int:
     from .render import render
 
@@ -154,12 +157,15 @@ def _render(args: argparse.Namespace) -> int:
     loaded = read_mesh(source)
     verts, simplices = loaded.verts, loaded.simplices
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    k = args.k
+    if k is None:  # the default: 64, or every vertex of a smaller mesh
+        k = min(RENDER_K, int(simplices.unique().numel()))
     render(
         args.out,
         verts,
         simplices,
         field=args.field,
-        k=args.k,
+        k=k,
         spectrum=not args.no_spectrum,
         cut=args.cut,
         cmap=args.cmap,
@@ -221,7 +227,10 @@ def _parser() -> argparse.ArgumentParser:
         help="picture file; missing folders are created (default ./torchcotan.png)",
     )
     rend.add_argument(
-        "--k", type=int, default=64, help="eigenpairs for spectral fields (default 64)"
+        "--k",
+        type=int,
+        help=f"eigenpairs for spectral fields (default {RENDER_K}, or as many as a smaller mesh has "
+        "vertices)",
     )
     rend.add_argument("--cut", help="tets: x, y or z[:fraction], draw the mesh cut there")
     rend.add_argument("--no-spectrum", action="store_true", help="leave out the spectrum plot")
