@@ -112,11 +112,38 @@ class Operators:
         )
 
 
+def _check_fits(obj: Any, names: Sequence[str], dtype: torch.dtype) -> None:
+    """The operators must fit a narrower dtype (float16, bfloat16, float32 from float64): no
+    value beyond its range, no positive mass that would round to zero (below its smallest
+    subnormal number; masses among the subnormals keep fewer digits, as in torch's casts)."""
+    info, src = torch.finfo(dtype), torch.finfo(obj.mass.dtype)
+    if info.bits >= src.bits and info.max >= src.max and info.tiny <= src.tiny:
+        return
+    smallest = info.tiny * info.eps
+    tensors = [
+        t for t in (getattr(obj, n) for n in names) if t is not None and t.is_floating_point()
+    ]
+    top = max((float(t.abs().max()) for t in tensors if t.numel()), default=0.0)
+    mass = obj.mass[obj.mass > 0]
+    low = float(mass.min()) if mass.numel() else info.tiny
+    if top <= info.max and low >= smallest:
+        return
+    raise ValueError(
+        f"these operators do not fit {dtype}: values up to {top:.3g} and masses down to "
+        f"{low:.3g}, where {dtype} holds {smallest:.3g} to {info.max:.3g} (masses and "
+        "eigenvalues scale with powers of the mesh's size): rescale the mesh (e.g. "
+        "torchcotan.cleaning.normalize_volume) before compute_operators, or keep float32 "
+        "operators (autocast regions and the layers cast where they need to)"
+    )
+
+
 def _moved(
     obj: Any, names: Sequence[str], device: torch.device | str | None, dtype: torch.dtype | None
 ) -> dict[str, Any]:
     if dtype is not None and not (isinstance(dtype, torch.dtype) and dtype.is_floating_point):
         raise TypeError(f"dtype must be a floating point torch.dtype, got {dtype!r}")
+    if dtype is not None:
+        _check_fits(obj, names, dtype)
     out: dict[str, Any] = {}
     for name in names:
         t = getattr(obj, name)

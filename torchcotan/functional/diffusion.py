@@ -216,8 +216,18 @@ def implicit_diffusion(
     return out if x.ndim == 2 else out.permute(1, 0, 2)
 
 
+_HALF = (torch.float16, torch.bfloat16)
+
+
 def diffuse(x: Tensor, t: Tensor, ops: AnyOperators, method: str = "spectral") -> Tensor:
-    """Diffuse each channel of x for its own time t_c; ``method`` is "spectral" or "implicit"."""
+    """Diffuse each channel of x for its own time t_c; ``method`` is "spectral" or "implicit".
+
+    A float16 or bfloat16 x (an autocast region's activations) is diffused in float32, with
+    autocast off, and the result rounded back to x's dtype: a mesh's masses, times and decays
+    fall below float16's normal numbers at ordinary sizes (a 2 cm object in metres)."""
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+    if x.dtype in _HALF:  # masses and decays leave float16's range on meshes in common units
+        with torch.autocast(x.device.type, enabled=False):
+            return diffuse(x.float(), t.float(), ops, method).to(x.dtype)
     return spectral_diffusion(x, t, ops) if method == "spectral" else implicit_diffusion(x, t, ops)

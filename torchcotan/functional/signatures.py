@@ -59,9 +59,26 @@ def default_energies(evals: Tensor, count: int) -> tuple[Tensor, float]:
 
 
 def _total_mass(mass: Tensor, evecs: Tensor) -> Tensor:
+    if not isinstance(mass, Tensor):
+        raise TypeError(f"mass must be a torch.Tensor of shape (V,), got {type(mass).__name__}")
     if mass.shape != evecs.shape[:1]:
         raise ValueError(f"mass must have shape ({evecs.shape[0]},), got {tuple(mass.shape)}")
-    return mass.to(evecs).sum()
+    total = mass.to(evecs).sum()
+    if not bool(torch.isfinite(total)) or float(total) <= 0:
+        raise ValueError(
+            f"mass must be finite with a positive total, got a total of {float(total)}"
+        )
+    return total
+
+
+def _check_nonnegative(evals: Tensor) -> None:
+    """The heat kernel needs L's eigenvalues >= 0 (L is positive semidefinite); rounding-level
+    negatives (a null eigenvalue from a solver) are taken."""
+    low, top = float(evals.min()), float(evals.abs().max())
+    if low < -1e-6 * max(top, 1.0):
+        raise ValueError(
+            f"evals must be >= 0 (the eigenvalues of the positive semidefinite L), got {low}"
+        )
 
 
 def heat_kernel_signature(
@@ -88,11 +105,18 @@ def heat_kernel_signature(
     t = default_times(evals, times) if isinstance(times, int) else times.to(evals)
     if not bool(torch.isfinite(t).all()) or bool((t < 0).any()):
         raise ValueError(f"heat kernel times must be finite and >= 0, got {t.detach().tolist()}")
-    decay = heat_decay(evals, t)  # (k, T)
-    hks = (evecs * evecs) @ decay
-    if mass is not None:
-        hks = hks * (_total_mass(mass, evecs) / decay.sum(0, keepdim=True))
-    return hks
+    if evals.numel():
+        _check_nonnegative(evals.detach())
+    if mass is None:
+        return (evecs * evecs) @ heat_decay(evals, t)
+    total = _total_mass(mass, evecs)
+    if evals.numel() == 0:
+        return evecs.new_zeros((evecs.shape[0], t.shape[0]))
+    # the ratio to the heat trace does not change when every exponent is shifted by the
+    # smallest eigenvalue, and so its largest term is 1: a trace below the dtype's range (long
+    # times without the null eigenvalue, whose decays all vanish) cannot make 0 / 0
+    decay = heat_decay(evals - evals.detach().min(), t)  # (k, T)
+    return ((evecs * evecs) @ decay) * (total / decay.sum(0, keepdim=True))
 
 
 def wave_kernel_signature(

@@ -221,17 +221,22 @@ def global_pool(
     if min(sizes) < 1:
         raise ValueError(f"every mesh needs at least one vertex to pool over, got {sizes}")
     B = len(sizes)
+    # means are summed in float32 at least: a float16 total mass overflows beyond 65504 (a mesh
+    # in millimetres), and autocast is off while they are
+    acc = torch.promote_types(x.dtype, torch.float32)
     if B == 1 and mode == "mean":  # one mesh: one product, no scatter
-        mass = mass.to(device=x.device, dtype=x.dtype)
-        mean = (mass / mass.sum()) @ x
+        mass = mass.to(device=x.device, dtype=acc)
+        with torch.autocast(x.device.type, enabled=False):
+            mean = ((mass / mass.sum()) @ x.to(acc)).to(x.dtype)
         return mean if isinstance(ops, Operators) else mean[None]
     vert_to_mesh = vert_to_mesh.to(x.device)
     pooled = []
     if mode in ("mean", "mean+max"):
-        mass = mass.to(device=x.device, dtype=x.dtype)
+        mass = mass.to(device=x.device, dtype=acc)
         total = mass.new_zeros(B).index_add(0, vert_to_mesh, mass)
         weight = mass / total[vert_to_mesh]
-        pooled.append(x.new_zeros(B, x.shape[1]).index_add(0, vert_to_mesh, weight[:, None] * x))
+        mean = mass.new_zeros(B, x.shape[1]).index_add(0, vert_to_mesh, weight[:, None] * x.to(acc))
+        pooled.append(mean.to(x.dtype))
     if mode in ("max", "mean+max"):
         index = vert_to_mesh[:, None].expand_as(x)
         init = x.new_full((B, x.shape[1]), float("-inf"))

@@ -64,7 +64,8 @@ class LearnedDiffusion(nn.Module):
             raise ValueError(
                 f"x must have {self.channels} channels (last dim), got {tuple(x.shape)}"
             )
-        t = self.time.to(x.dtype)
+        # half-precision x is diffused in float32 (functional.diffuse): so are the times
+        t = self.time.to(torch.promote_types(x.dtype, torch.float32))
         if isinstance(ops, Sequence):
             sizes = [o.num_verts for o in ops]
             if x.ndim != 2 or x.shape[0] != sum(sizes):

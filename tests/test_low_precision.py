@@ -1,0 +1,110 @@
+"""Half precision and extreme units: pooling and diffusion in float16 / bfloat16 (autocast) on
+meshes whose masses leave float16's range, narrowing ``Operators.to``, and the scale-invariant
+heat kernel signature where every decay underflows."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import load
+
+import torchcotan as tc
+
+
+def _spot_ops(scale: float, k: int = 16) -> tc.Operators:
+    verts, faces = load("spot.obj")
+    return tc.compute_operators(verts * scale, faces, k=k).to(torch.float32)
+
+
+def test_mean_pooling_in_float16_of_a_mesh_in_millimetres() -> None:
+    ops = _spot_ops(200.0)  # total area 2.3e5: beyond float16's largest number
+    assert float(ops.mass.sum()) > torch.finfo(torch.float16).max
+    V = ops.num_verts
+    one = tc.nn.global_pool(torch.ones(V, 3, dtype=torch.float16), ops)
+    assert one.dtype == torch.float16
+    torch.testing.assert_close(one, torch.ones(3, dtype=torch.float16))
+    both = tc.nn.global_pool(torch.ones(2 * V, 3, dtype=torch.float16), [ops, ops], "mean+max")
+    torch.testing.assert_close(both, torch.ones(2, 6, dtype=torch.float16))
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(V, 4, generator=g)
+    net = tc.nn.DiffusionNet(4, 3, C_width=8, N_block=1, outputs_at="global_mean").eval()
+    ref = net(x, ops)
+    with torch.autocast("cpu", dtype=torch.float16):
+        half = net(x, ops)
+    assert half.dtype == torch.float16
+    ref = ref.detach()
+    torch.testing.assert_close(
+        half.float().detach(), ref, rtol=0.02, atol=0.02 * float(ref.abs().max())
+    )
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_diffusion_of_half_precision_features_on_a_small_mesh(dtype: torch.dtype) -> None:
+    scale = 0.01  # a 2 cm object in metres: masses and times below float16's normal numbers
+    ops = _spot_ops(scale)
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(ops.num_verts, 2, generator=g)
+    layer = tc.nn.LearnedDiffusion(2, init_time=1e-2 * scale**2)
+    ref = layer(x, ops).detach()
+    with torch.autocast("cpu", dtype=dtype):
+        out = layer(x.to(dtype), ops).detach()
+    assert out.dtype == dtype
+    # the rounding of x and of the result to the half dtype, nothing more
+    tol = 4 * torch.finfo(dtype).eps * float(ref.abs().max())
+    torch.testing.assert_close(out.float(), ref, rtol=0, atol=tol)
+    implicit = tc.nn.LearnedDiffusion(2, init_time=1e-2 * scale**2, method="implicit")
+    ref = implicit(x, ops).detach()
+    out = implicit(x.to(dtype), ops).detach()
+    torch.testing.assert_close(out.float(), ref, rtol=0, atol=tol)
+
+
+def test_narrowing_operators_that_do_not_fit() -> None:
+    verts, faces = load("spot.obj")
+    small = tc.compute_operators(verts * 0.01, faces, k=8)
+    with pytest.raises(ValueError, match=r"do not fit torch.float16: .* masses down to"):
+        small.to(torch.float16)
+    with pytest.raises(ValueError, match=r"do not fit torch.float16: values up to"):
+        tc.compute_operators(verts * 1e5, faces, k=8).to(dtype=torch.float16)
+    with pytest.raises(ValueError, match=r"do not fit torch\.float32"):
+        tc.compute_operators(verts * 1e-25, faces, k=8).to(torch.float32)
+    packed = tc.pack_operators([small, small])
+    with pytest.raises(ValueError, match=r"do not fit torch\.float16"):
+        packed.to(torch.float16)
+    # a mesh of unit size fits (masses among float16's subnormals keep fewer digits)
+    unit = tc.compute_operators(verts, faces, k=8).to(torch.float16)
+    assert unit.mass.dtype == torch.float16 and bool((unit.mass > 0).all())
+    assert small.to(torch.float32).mass.dtype == torch.float32  # float32 holds it
+
+
+def test_scale_invariant_hks_where_every_decay_underflows() -> None:
+    verts, faces = load("spot.obj")
+    ops = tc.compute_operators(verts, faces, k=12)
+    evals, evecs, mass = ops.evals[1:], ops.evecs[:, 1:], ops.mass  # the constant mode left out
+    assert float(evals[1] - evals[0]) > 1e-3 * float(evals[0])  # a simple first eigenvalue
+    # at long times the normalised HKS tends to total mass * phi_1^2, even where every
+    # exp(-lambda t) is below the dtype's range
+    long = torch.tensor([1e5], dtype=evals.dtype)
+    hks = tc.heat_kernel_signature(evals, evecs, long, mass=mass)
+    torch.testing.assert_close(hks[:, 0], mass.sum() * evecs[:, 0] ** 2)
+    f32 = ops.to(torch.float32)
+    hks32 = tc.heat_kernel_signature(f32.evals[1:], f32.evecs[:, 1:], long.float(), mass=f32.mass)
+    assert bool(torch.isfinite(hks32).all())
+    # the normalised signature does not change when every eigenvalue moves by one constant
+    times = torch.tensor([1e-3, 1e-2, 0.1], dtype=evals.dtype)
+    a = tc.heat_kernel_signature(evals, evecs, times, mass=mass)
+    b = tc.heat_kernel_signature(evals + 5.0, evecs, times, mass=mass)
+    torch.testing.assert_close(a, b)
+
+
+def test_hks_refuses_negative_eigenvalues_and_bad_masses() -> None:
+    ops = _spot_ops(1.0, k=6)
+    with pytest.raises(ValueError, match="evals must be >= 0"):
+        tc.heat_kernel_signature(-ops.evals, ops.evecs, torch.tensor([100.0]))
+    with pytest.raises(ValueError, match="mass must be finite with a positive total"):
+        tc.heat_kernel_signature(ops.evals, ops.evecs, 4, mass=ops.mass * float("nan"))
+    with pytest.raises(TypeError, match=r"mass must be a torch\.Tensor of shape"):
+        tc.heat_kernel_signature(ops.evals, ops.evecs, 4, mass=ops.mass.numpy())
+    # the null eigenvalue a solver returns a hair below zero is taken
+    evals = ops.evals.clone()
+    evals[0] = -1e-9
+    assert bool(torch.isfinite(tc.heat_kernel_signature(evals, ops.evecs, 4, mass=ops.mass)).all())
