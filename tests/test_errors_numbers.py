@@ -241,3 +241,66 @@ def test_finiteness_check_is_exact_where_the_sum_overflows_or_cancels() -> None:
     both = torch.tensor([1.0, INF, -INF])  # the sum is NaN, not Inf: still caught
     with pytest.raises(ValueError, match="x must be finite, got 2 NaN or Inf entries"):
         check_finite(both, "x")
+
+
+def test_operators_that_disagree_in_shape_are_refused(
+    tris: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    verts, faces = tris
+    ops = tc.compute_operators(verts, faces, k=6)
+    state = ops.state()
+    cut = dict(state, evecs=state["evecs"][:, :3])
+    with pytest.raises(ValueError, match=r"Operators\.evecs must have shape \(16, 6\)"):
+        tc.Operators.from_state(cut)
+    short = dict(state, mass=state["mass"][:-1])
+    with pytest.raises(ValueError, match=r"Operators\.mass must have shape \(16,\)"):
+        tc.Operators.from_state(short)
+    with pytest.raises(ValueError, match=r"state lacks \['edges'\]"):
+        tc.Operators.from_state({k: v for k, v in state.items() if k != "edges"})
+    mixed = dict(state, evals=state["evals"].float())
+    with pytest.raises(ValueError, match="share one dtype and device"):
+        tc.Operators.from_state(mixed)
+    grads = dict(state, grad_values=state["grad_values"][:, :-1])
+    with pytest.raises(ValueError, match=r"Operators\.grad_values must have shape \(2, "):
+        tc.Operators.from_state(grads)
+    with pytest.raises(TypeError, match=r"Operators\.mass must be a floating point tensor"):
+        tc.Operators(state["mass"].long(), ops.L_values, ops.pattern, ops.evals, ops.evecs)
+    again = tc.Operators.from_state(state)  # the untouched state still round-trips
+    assert torch.equal(again.evecs, ops.evecs)
+
+
+def test_layers_refuse_a_string_for_ops(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
+    with pytest.raises(TypeError, match="takes Operators, got str"):
+        tc.nn.LearnedDiffusion(3)(torch.zeros(16, 3), "ops")  # type: ignore[arg-type]
+
+
+def test_numpy_integers_and_reals_are_taken(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tris
+    net = tc.nn.DiffusionNet(np.int64(4), 3, C_width=np.int32(8), N_block=np.int64(1))
+    assert type(net.C_in) is int and net.first_lin.out_features == 8
+    assert tc.nn.LearnedDiffusion(np.int64(3)).channels == 3
+    assert tc.nn.SpatialGradientFeatures(np.int64(3)).channels == 3
+    ops = tc.compute_operators(verts, faces, k=6)
+    assert tc.functional.default_times(ops.evals, np.int64(3)).shape == (3,)
+    from torchcotan.cleaning import remove_small_simplices
+    from torchcotan.features import mesh_features
+
+    assert mesh_features(verts, faces, k=np.int64(4), hks=2, wks=2) is not None
+
+    kept = remove_small_simplices(verts, faces, np.float32(0.1))
+    assert kept is not None
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "message"),
+    [
+        ({"mlp_hidden_dims": 8}, ValueError, "mlp_hidden_dims must be a sequence of positive ints"),
+        ({"mlp_hidden_dims": [8, 0]}, ValueError, "got \\[8, 0\\]"),
+        ({"last_activation": 3}, TypeError, "last_activation must be None or a callable"),
+    ],
+)
+def test_diffusion_net_settings_are_checked_when_built(
+    kwargs: dict, error: type[Exception], message: str
+) -> None:
+    with pytest.raises(error, match=message):
+        tc.nn.DiffusionNet(4, 3, **kwargs)

@@ -72,6 +72,24 @@ def check_real(value: Any, name: str) -> float:
     return float(value)
 
 
+def as_int(value: Any) -> int | None:
+    """value as a Python int where it is an integer (int, numpy integer, anything with
+    ``__index__`` but a bool or a tensor), else None: for checks that raise their own error."""
+    if isinstance(value, (bool, Tensor)):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
+def as_real(value: Any) -> float | None:
+    """value as a float where it is a real number (Python or numpy, not a bool), else None."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    return float(value)
+
+
 def check_int(value: Any, name: str) -> int:
     """An integer argument as a Python int: ints, numpy integers and integer 0-d tensors (anything
     with ``__index__``) are taken; bools, other tensors and other types raise a TypeError."""

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from ._checks import check_simplices, check_verts
+from ._checks import as_real, check_simplices, check_verts
 from .functional import mass_matrix, simplex_volumes
 from .topology import simplex_components
 
@@ -40,8 +40,10 @@ def _check_mesh(verts: Tensor, simplices: Tensor) -> Tensor:
 
 
 def _check_fraction(rel_volume: float) -> float:
-    if isinstance(rel_volume, bool) or not isinstance(rel_volume, (int, float)):
+    value = as_real(rel_volume)
+    if value is None:
         raise TypeError(f"rel_volume must be a float, got {type(rel_volume).__name__}")
+    rel_volume = value
     if not (math.isfinite(rel_volume) and rel_volume >= 0):
         raise ValueError(f"rel_volume must be finite and >= 0, got {rel_volume}")
     return float(rel_volume)

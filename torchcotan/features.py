@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ._checks import as_int
 from .functional.precompute import compute_operators
 from .functional.signatures import (
     default_energies,
@@ -89,8 +90,10 @@ def mesh_operators(
         ValueError: k not an int >= 2, or more than the vertices the simplices use (unreferenced
             vertices have zero mass and no eigenfunctions of their own).
     """
-    if isinstance(k, bool) or not isinstance(k, int) or k < 2:
+    value = as_int(k)
+    if value is None or value < 2:
         raise ValueError(f"k must be an int >= 2, got {k!r}")
+    k = value
     referenced = torch.unique(simplices).numel()
     if k > referenced:
         raise ValueError(

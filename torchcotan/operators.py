@@ -49,6 +49,9 @@ class Operators:
     simplices: Tensor | None = None
     mass_values: Tensor | None = None
 
+    def __post_init__(self) -> None:
+        _check_operators(self)
+
     @property
     def num_verts(self) -> int:
         return int(self.mass.shape[0])
@@ -100,6 +103,16 @@ class Operators:
 
     @staticmethod
     def from_state(state: dict[str, Tensor | int]) -> Operators:
+        """The ``Operators`` of ``state()``'s dict (checked as the constructor checks)."""
+        if not isinstance(state, dict):
+            raise TypeError(
+                f"state must be the dict of Operators.state(), got {type(state).__name__}"
+            )
+        missing = [k for k in _STATE_KEYS if k not in state]
+        if missing:
+            raise ValueError(
+                f"state lacks {missing}: Operators.from_state needs the dict of Operators.state()"
+            )
         tensors = {k: v for k, v in state.items() if isinstance(v, Tensor)}
         pattern = SparsityPattern.from_edges(tensors["edges"], int(state["num_verts"]))
         return Operators(
@@ -109,6 +122,60 @@ class Operators:
             tensors["evals"],
             tensors["evecs"],
             **{k: tensors.get(k) for k in _OPTIONAL},
+        )
+
+
+_STATE_KEYS = ("mass", "L_values", "evals", "evecs", "edges", "num_verts")
+
+
+def _check_operators(ops: Operators) -> None:
+    """Shapes, dtypes and devices of an ``Operators`` agree (see its attributes): a mismatch is
+    a ValueError here that names the attribute, not a shape error deep in a layer."""
+    for name in ("mass", "L_values", "evals", "evecs"):
+        t = getattr(ops, name)
+        if not isinstance(t, Tensor) or not t.is_floating_point():
+            got = t.dtype if isinstance(t, Tensor) else type(t).__name__
+            raise TypeError(f"Operators.{name} must be a floating point tensor, got {got}")
+    if not isinstance(ops.pattern, SparsityPattern):
+        raise TypeError(
+            f"Operators.pattern must be a SparsityPattern, got {type(ops.pattern).__name__}"
+        )
+    V, nnz = ops.pattern.num_verts, ops.pattern.nnz
+    k = ops.evals.shape[0] if ops.evals.ndim == 1 else -1
+    expected: dict[str, tuple[int, ...]] = {
+        "mass": (V,),
+        "L_values": (nnz,),
+        "evals": (k,),
+        "evecs": (V, k),
+        "mass_values": (nnz,),
+    }
+    grad = ops.grad_values
+    if grad is not None:
+        expected["grad_values"] = (grad.shape[0] if grad.ndim == 2 else -1, nnz)
+        if ops.frames is not None:
+            m = ops.frames.shape[-1] if ops.frames.ndim == 3 else -1
+            expected["frames"] = (V, expected["grad_values"][0], m)
+    for name, shape in expected.items():
+        t = getattr(ops, name)
+        if t is not None and tuple(t.shape) != shape:
+            raise ValueError(
+                f"Operators.{name} must have shape {shape} for a pattern of {V} vertices and "
+                f"{nnz} entries (and {k} eigenpairs), got {tuple(t.shape)}"
+            )
+    if ops.simplices is not None and (ops.simplices.ndim != 2 or ops.simplices.is_floating_point()):
+        raise ValueError(
+            f"Operators.simplices must be an integer tensor (S, n + 1), got "
+            f"{ops.simplices.dtype} of shape {tuple(ops.simplices.shape)}"
+        )
+    floats = [
+        t
+        for t in (getattr(ops, n) for n in ("mass", "L_values", "evals", "evecs", *_OPTIONAL))
+        if t is not None and t.is_floating_point()
+    ]
+    if len({t.dtype for t in floats}) > 1 or len({t.device for t in floats}) > 1:
+        raise ValueError(
+            "Operators' tensors must share one dtype and device, got "
+            f"{sorted({str(t.dtype) for t in floats})} on {sorted({str(t.device) for t in floats})}"
         )
 
 

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .._checks import check_simplices, check_sq_lengths
+from .._checks import as_real, check_simplices, check_sq_lengths
 from ..kernels.edges import squared_edge_lengths_unchecked
 from ..simplex_mesh import SimplexMesh
 from . import _intrinsic_numba as nbi
@@ -55,8 +55,10 @@ def intrinsic_mollification(
         Squared lengths of the same shape, differentiable w.r.t. sq_lengths.
     """
     mesh = simplices if isinstance(simplices, SimplexMesh) else SimplexMesh(simplices)
-    if isinstance(factor, bool) or not isinstance(factor, (int, float)) or not factor >= 0:
+    value = as_real(factor)
+    if value is None or not value >= 0:
         raise ValueError(f"factor must be a float >= 0, got {factor!r}")
+    factor = value
     sq, batched = check_sq_lengths(sq_lengths, mesh.num_simplices, mesh.n)
     if sq.shape[1] == 0 or factor == 0:
         return sq_lengths

@@ -8,7 +8,7 @@ import math
 import torch
 from torch import Tensor
 
-from .._checks import check_count_or_tensor, check_eigenpairs, check_real
+from .._checks import as_int, check_count_or_tensor, check_eigenpairs, check_real
 
 
 def positive_eigenvalues(evals: Tensor) -> Tensor:
@@ -33,8 +33,10 @@ def heat_decay(evals: Tensor, t: Tensor) -> Tensor:
 def default_times(evals: Tensor, count: int) -> Tensor:
     """``count`` log-spaced times from ``4 ln 10 / lambda_max`` to ``4 ln 10 / lambda_1``
     (lambda_1 the smallest non-zero eigenvalue): the usual HKS times (Sun et al. 2009)."""
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+    value = as_int(count)
+    if value is None or value < 1:
         raise ValueError(f"the number of times must be a positive int, got {count!r}")
+    count = value
     pos = evals[positive_eigenvalues(evals)].detach()
     if pos.numel() < 1:
         raise ValueError("the heat kernel signature needs at least one non-zero eigenvalue")
@@ -48,8 +50,10 @@ def default_energies(evals: Tensor, count: int) -> tuple[Tensor, float]:
     """``(energies, sigma)`` of the usual WKS (Aubry et al. 2011): ``count`` log-energies evenly
     spread over ``[log lambda_1, log lambda_max]`` (non-zero eigenvalues) and the band width
     ``sigma = 7 (e_max - e_min) / count`` (1 when all non-zero eigenvalues are equal)."""
-    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+    value = as_int(count)
+    if value is None or value < 1:
         raise ValueError(f"the number of energies must be a positive int, got {count!r}")
+    count = value
     pos = evals[positive_eigenvalues(evals)].detach()
     if pos.numel() < 1:
         raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")

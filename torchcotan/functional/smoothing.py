@@ -8,7 +8,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from .._checks import check_field, check_real
+from .._checks import as_int, check_field, check_real
 from ..linalg.cholesky import spd_solve
 from ..simplex_mesh import OperatorValues, SimplexMesh
 from ._mesh import as_mesh
@@ -116,8 +116,10 @@ def laplacian_smoothing(
     """
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+    value = as_int(iterations)
+    if value is None or value < 0:
         raise ValueError(f"iterations must be a non-negative int, got {iterations!r}")
+    iterations = value
     mesh = as_mesh(verts, simplices)
     if verts.ndim != 2:
         raise ValueError(f"verts must have shape (V, m), got {tuple(verts.shape)}")

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .._checks import check_floating
+from .._checks import as_int, check_floating
 from ..functional.diffusion import _METHODS, diffuse
 from ..operators import Operators, PackedOperators, pack_operators
 
@@ -41,8 +41,10 @@ class LearnedDiffusion(nn.Module):
         super().__init__()
         if method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+        value = as_int(channels)
+        if value is None or value < 1:
             raise ValueError(f"channels must be an int >= 1, got {channels!r}")
+        channels = value
         given = torch.as_tensor(init_time, dtype=torch.float64).detach()
         times = given.expand(channels) if given.ndim == 0 else given
         if times.shape != (channels,) or not bool((times > 0).all() & times.isfinite().all()):
@@ -67,12 +69,12 @@ class LearnedDiffusion(nn.Module):
         # half-precision x is diffused in float32 (functional.diffuse): so are the times
         t = self.time.to(torch.promote_types(x.dtype, torch.float32))
         if isinstance(ops, Sequence):
-            sizes = [o.num_verts for o in ops]
+            ops = pack_operators(ops)  # refuses anything but Operators (a str is a Sequence too)
+            sizes = list(ops.sizes)
             if x.ndim != 2 or x.shape[0] != sum(sizes):
                 raise ValueError(
                     f"packed x must have shape ({sum(sizes)}, C) for meshes of {sizes} vertices, got {tuple(x.shape)}"
                 )
-            ops = pack_operators(ops)
         return diffuse(x, t, ops, self.method)
 
     def extra_repr(self) -> str:

@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
-from .._checks import LOG_HINT, check_finite, check_floating, check_like_params
+from .._checks import LOG_HINT, as_int, check_finite, check_floating, check_like_params
 from ..operators import Operators, PackedOperators, pack_operators
 from .blocks import DiffusionNetBlock, global_pool
 
@@ -65,14 +65,31 @@ class DiffusionNet(nn.Module):
         fused: bool = True,
     ) -> None:
         super().__init__()
-        for name, value in (
+        sizes = []
+        for name, given in (
             ("C_in", C_in),
             ("C_out", C_out),
             ("C_width", C_width),
             ("N_block", N_block),
         ):
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive int, got {value!r}")
+            value = as_int(given)
+            if value is None or value < 1:
+                raise ValueError(f"{name} must be a positive int, got {given!r}")
+            sizes.append(value)
+        C_in, C_out, C_width, N_block = sizes
+        if mlp_hidden_dims is not None and (
+            isinstance(mlp_hidden_dims, (str, bytes))
+            or not isinstance(mlp_hidden_dims, Sequence)
+            or any(as_int(h) is None or h < 1 for h in mlp_hidden_dims)
+        ):
+            raise ValueError(
+                f"mlp_hidden_dims must be a sequence of positive ints, got {mlp_hidden_dims!r}"
+            )
+        if last_activation is not None and not callable(last_activation):
+            raise TypeError(
+                "last_activation must be None or a callable (e.g. torch.nn.LogSoftmax(dim=-1)), "
+                f"got {type(last_activation).__name__}"
+            )
         if outputs_at not in OUTPUTS:
             raise ValueError(f"outputs_at must be one of {OUTPUTS}, got {outputs_at!r}")
         self.C_in, self.C_out, self.outputs_at = C_in, C_out, outputs_at

@@ -10,7 +10,7 @@ from torch import Tensor, nn
 from torch.autograd.function import FunctionCtx, once_differentiable
 
 from .. import _backend
-from .._checks import check_floating, check_like_params
+from .._checks import as_int, check_floating, check_like_params
 
 
 class SpatialGradientFeatures(nn.Module):
@@ -40,8 +40,10 @@ class SpatialGradientFeatures(nn.Module):
 
     def __init__(self, channels: int, with_rotations: bool = True, fused: bool = True) -> None:
         super().__init__()
-        if isinstance(channels, bool) or not isinstance(channels, int) or channels < 1:
+        value = as_int(channels)
+        if value is None or value < 1:
             raise ValueError(f"channels must be a positive int, got {channels!r}")
+        channels = value
         self.channels, self.with_rotations, self.fused = channels, with_rotations, fused
         self.A_re = nn.Linear(channels, channels, bias=False)
         self.A_im = nn.Linear(channels, channels, bias=False) if with_rotations else None
