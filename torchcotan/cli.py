@@ -51,11 +51,14 @@ def _check_args(args: argparse.Namespace) -> None:
     if cache is not None and os.path.exists(cache) and not os.path.isdir(cache):
         raise ValueError(f"--cache must be a folder, got the file {cache!r}")
     out = getattr(args, "out", None)
-    if args.command == "features" and out is not None:
-        # the folder, or the nearest of its parents that exists, must be a folder
-        existing = next((p for p in (Path(out), *Path(out).parents) if p.exists()), None)
+    if args.command in ("features", "render") and out is not None:
+        # features: the folder, render: the picture's folder; it, or the nearest of its parents
+        # that exists, must be a folder
+        folder = Path(out) if args.command == "features" else Path(out).parent
+        existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
         if existing is not None and not existing.is_dir():
-            raise ValueError(f"--out must be a folder, got {out!r} ({str(existing)!r} is a file)")
+            what = "a folder" if args.command == "features" else "a file in a folder"
+            raise ValueError(f"--out must be {what}, got {out!r} ({str(existing)!r} is a file)")
 
 
 def _info(path: str | None) -> int:

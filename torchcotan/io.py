@@ -561,6 +561,23 @@ def save_mesh(
     n = s.shape[1] - 1
     if n not in _SIMPLEX_CELLS:
         raise ValueError(f"mesh files hold lines, triangles or tetrahedra; got n = {n} simplices")
+    if not np.issubdtype(s.dtype, np.integer):
+        raise TypeError(f"simplices must hold integer vertex indices, got {s.dtype}")
+    if s.size and (int(s.min()) < 0 or int(s.max()) >= v.shape[0]):
+        bad = int(s.min()) if int(s.min()) < 0 else int(s.max())
+        raise ValueError(
+            f"simplices must hold vertex indices in [0, {v.shape[0]}), got {bad}: the file would "
+            "name vertices it does not have"
+        )
+    if not np.isfinite(v).all():
+        raise ValueError(
+            f"verts must be finite, got {int((~np.isfinite(v)).any(1).sum())} vertices with NaN "
+            "or Inf"
+        )
+    if p.is_dir():
+        raise ValueError(f"cannot write {str(p)!r}: it is a folder")
+    if not p.parent.is_dir():
+        raise ValueError(f"cannot write {str(p)!r}: the folder {str(p.parent)!r} does not exist")
     point_data: dict[str, np.ndarray] = {}
     for name, value in (fields or {}).items():
         a = np.asarray(value.detach().cpu().numpy() if isinstance(value, Tensor) else value)
@@ -568,6 +585,8 @@ def save_mesh(
             raise ValueError(
                 f"field {name!r} must have shape ({v.shape[0]},) or ({v.shape[0]}, C), got {a.shape}"
             )
+        if np.issubdtype(a.dtype, np.inexact) and not np.isfinite(a).all():
+            raise ValueError(f"field {name!r} must be finite, got NaN or Inf")
         if p.suffix.lower() == ".ply" and a.ndim == 2:
             point_data.update({f"{name}_{i}": a[:, i] for i in range(a.shape[1])})
         else:

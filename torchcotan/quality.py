@@ -86,8 +86,23 @@ def dihedral_angles(verts: Tensor, simplices: Tensor) -> Tensor:
 
 
 def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = None) -> MeshReport:
-    """Counts, boundary, connected components, volume and quality of a simplicial mesh."""
-    mesh = mesh if mesh is not None else SimplexMesh(simplices, verts.shape[0])
+    """Counts, boundary, connected components, volume and quality of a simplicial mesh.
+
+    Shape: verts (V, m) (one mesh), simplices (S, n + 1); ``mesh``, if given, is
+    ``SimplexMesh(simplices, V)`` built beforehand (its simplices must be these)."""
+    if not isinstance(verts, Tensor) or verts.ndim != 2:
+        got = tuple(verts.shape) if isinstance(verts, Tensor) else type(verts).__name__
+        raise ValueError(f"verts must be one mesh's positions (V, m), got {got}")
+    if mesh is None:
+        mesh = SimplexMesh(simplices, verts.shape[0])
+    elif not isinstance(simplices, Tensor) or not torch.equal(
+        simplices.to(device=mesh.simplices.device, dtype=torch.int64), mesh.simplices
+    ):
+        raise ValueError(
+            "mesh must be SimplexMesh(simplices, V) of the simplices given: got a mesh of "
+            f"{mesh.num_simplices} simplices for simplices of shape "
+            f"{tuple(simplices.shape) if isinstance(simplices, Tensor) else type(simplices).__name__}"
+        )
     with torch.no_grad():
         vol = mesh.simplex_volumes(verts).double()
         w = mesh.cotan_weights(verts).double()

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ._checks import check_real
 from .topology import boundary_facets, simplex_facets
 
 FIELDS = ("hks:I", "wks:I", "evec:I", "mean-curvature", "mass", "x", "y", "z")
@@ -78,7 +79,14 @@ def surface(
             raise ValueError(
                 f"cut must be 'x', 'y' or 'z' with an optional ':fraction', got {cut!r}"
             )
-        fraction = float(frac) if frac else 0.5
+        try:
+            fraction = float(frac) if frac else 0.5
+        except ValueError:
+            fraction = math.nan
+        if not 0.0 <= fraction <= 1.0:  # NaN included
+            raise ValueError(
+                f"cut must be 'x', 'y' or 'z' with an optional ':fraction' in [0, 1], got {cut!r}"
+            )
         axis = "xyz".index(axis_name)
         lo, hi = v[:, axis].min(), v[:, axis].max()
         keep = v[s, axis].mean(1) <= lo + fraction * (hi - lo)
@@ -337,6 +345,9 @@ def render_figure(
     from .features import mesh_operators
     from .simplex_mesh import SimplexMesh
 
+    for name_, angle in (("elev", elev), ("azim", azim)):
+        if not math.isfinite(check_real(angle, name_)):
+            raise ValueError(f"{name_} must be a finite angle in degrees, got {angle}")
     faces = surface(verts, simplices, cut)
     name = field.split(":")[0]
     needs_spectrum = spectrum or name in ("hks", "wks", "evec")

@@ -16,6 +16,8 @@ from torch import Tensor
 from . import _backend
 from ._checks import (
     check_field,
+    check_finite,
+    check_floating,
     check_mass_kind,
     check_num_verts,
     check_real,
@@ -173,9 +175,11 @@ class SimplexMesh:
         Returns:
             Coalesced sparse COO (V, V) or (B, V, V), differentiable with respect to weights.
         """
+        check_floating(weights, "weights")
+        check_finite(weights, "weights")
         batched = weights.ndim == 2
         w = weights if batched else weights.unsqueeze(0)
-        if w.shape[-1] != self.num_edges:
+        if weights.ndim not in (1, 2) or w.shape[-1] != self.num_edges:
             raise ValueError(
                 f"weights must have shape ({self.num_edges},) or (B, {self.num_edges}), "
                 f"got {tuple(weights.shape)}"
@@ -304,8 +308,25 @@ class SimplexMesh:
             X, with the shape, dtype and device of B.
 
         Raises:
-            ValueError: A is not positive definite (a zero diagonal entry names the vertex).
+            ValueError: values that are not (nnz,) floating point, finite and symmetric (the
+                entries (i, j) and (j, i) equal to 1e-10 of the largest), or A not positive
+                definite (a zero diagonal entry names the vertex).
         """
+        check_floating(values, "values")
+        if values.shape != (self.pattern.nnz,):
+            raise ValueError(
+                f"values must have shape ({self.pattern.nnz},) (the pattern's entries), got "
+                f"{tuple(values.shape)}"
+            )
+        check_finite(values, "values")
+        if self.num_edges:
+            a, b = values[self.pattern.upper_pos].detach(), values[self.pattern.lower_pos].detach()
+            gap = float((a - b).abs().max())
+            if gap > 1e-10 * float(values.detach().abs().max()):
+                raise ValueError(
+                    f"values must be those of a symmetric matrix: entries (i, j) and (j, i) differ "
+                    f"by up to {gap:.3g}"
+                )
         return spd_solve(self.pattern, values, B)
 
     def shifted_values(self, verts: Tensor, t: float | Tensor, kind: str = "lumped") -> Tensor:

@@ -214,6 +214,33 @@ def _halfedge_lengths(sq: Tensor) -> Tensor:
     return sq[..., [0, 2, 1]].reshape(sq.shape[0], -1)
 
 
+def _check_given_lengths(sq: Tensor, elen: Tensor, first: np.ndarray, second: np.ndarray) -> None:
+    """Squared lengths given per face must describe one triangle mesh: the two faces of an
+    edge give it the same length (to 1e-6 relative) and every face satisfies the triangle
+    inequality (to rounding: needles are kept)."""
+    d = sq.detach()
+    a, b = elen.detach()[:, first], elen.detach()[:, second]
+    differ = (a - b).abs() > 1e-6 * torch.maximum(a, b)
+    if bool(differ.any()):
+        i = int(differ.reshape(-1).nonzero()[0, 0]) % max(len(first), 1)
+        raise ValueError(
+            f"the squared lengths disagree on {int(differ.sum())} edges shared by two faces (e.g. "
+            f"{float(a.reshape(-1)[i]):.6g} in face {int(first[i]) // 3} and "
+            f"{float(b.reshape(-1)[i]):.6g} in face {int(second[i]) // 3}): an edge has one "
+            "length"
+        )
+    length = d.clamp_min(0).sqrt()
+    longest = length.max(-1).values
+    slack = length.sum(-1) - 2 * longest  # < 0: no triangle has these sides
+    broken = slack < -1e-12 * longest
+    if bool(broken.any()):
+        raise ValueError(
+            f"{int(broken.sum())} faces have squared lengths that no triangle has (the triangle "
+            f"inequality fails, e.g. face {int(broken.reshape(-1).nonzero()[0, 0]) % d.shape[-2]}: "
+            f"{[round(float(x), 6) for x in d.reshape(-1, 3)[int(broken.reshape(-1).nonzero()[0, 0])]]})"
+        )
+
+
 def intrinsic_delaunay(
     sq_lengths_or_verts: Tensor,
     faces: Tensor,
@@ -260,6 +287,8 @@ def intrinsic_delaunay(
     second = order[1:][edge_of[order[:-1]] == edge_of[order[1:]]]
     twin[first], twin[second] = second, first
     elen0 = _halfedge_lengths(sq)  # (B, H), per halfedge; edge e's length from its first one
+    if pos is None:
+        _check_given_lengths(sq, elen0, first, second)
     pick = np.zeros(int(edge_of.max()) + 1 if H else 0, dtype=np.int64)
     pick[edge_of[::-1]] = np.arange(H)[::-1]
     tail = faces.cpu().numpy().reshape(-1).copy()

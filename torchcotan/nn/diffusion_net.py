@@ -131,6 +131,13 @@ class DiffusionNet(nn.Module):
         h = self.last_lin(h)
         if self.outputs_at == "faces":
             if ops.simplices is None:
+                if isinstance(ops, PackedOperators):
+                    raise ValueError(
+                        'outputs_at="faces" needs the simplices of every mesh of the batch: '
+                        "pack_operators leaves them out where a mesh has none or where the "
+                        "meshes' simplex dimensions differ (surfaces and tets in one batch: "
+                        "batch them apart)"
+                    )
                 raise ValueError(
                     'outputs_at="faces" needs ops.simplices (compute_operators keeps them)'
                 )

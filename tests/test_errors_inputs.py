@@ -1,0 +1,156 @@
+"""Inputs that used to pass silently or fail deep inside (a second adversarial review): files
+that would name missing vertices, per-face lengths that describe no mesh, unsymmetric solves,
+non-finite weights, a mesh report of other simplices, bad picture settings, and a mixed packed
+batch asked for outputs per face."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from conftest import kuhn_mesh, load
+
+import torchcotan as tc
+from torchcotan.cli import main
+from torchcotan.functional.robust import intrinsic_delaunay
+from torchcotan.io import save_mesh
+from torchcotan.quality import mesh_report
+
+DATA = Path(__file__).parent / "data"
+
+
+@pytest.fixture(scope="module")
+def tri3() -> tuple[torch.Tensor, torch.Tensor]:
+    verts, faces = kuhn_mesh(2, k=3)
+    return torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1), faces
+
+
+def test_save_mesh_refuses_what_it_cannot_write_faithfully(
+    tri3: tuple[torch.Tensor, torch.Tensor], tmp_path: Path
+) -> None:
+    verts, faces = tri3
+    V = verts.shape[0]
+    with pytest.raises(ValueError, match=rf"vertex indices in \[0, {V}\), got {V + 4}"):
+        save_mesh(tmp_path / "a.vtu", verts, faces + 5)
+    with pytest.raises(ValueError, match=r"vertex indices in \[0, \d+\), got -1"):
+        save_mesh(tmp_path / "a.obj", verts, faces - 1)
+    with pytest.raises(TypeError, match="integer vertex indices, got float64"):
+        save_mesh(tmp_path / "a.vtu", verts, faces.double() + 0.7)
+    bad = verts.clone()
+    bad[3, 1] = float("nan")
+    with pytest.raises(ValueError, match="verts must be finite, got 1 vertices"):
+        save_mesh(tmp_path / "a.vtu", bad, faces)
+    field = torch.zeros(V)
+    field[0] = float("inf")
+    with pytest.raises(ValueError, match="field 'f' must be finite"):
+        save_mesh(tmp_path / "a.vtu", verts, faces, {"f": field})
+    (tmp_path / "dir.vtu").mkdir()
+    with pytest.raises(ValueError, match="it is a folder"):
+        save_mesh(tmp_path / "dir.vtu", verts, faces)
+    with pytest.raises(ValueError, match="does not exist"):
+        save_mesh(tmp_path / "missing" / "a.vtu", verts, faces)
+    save_mesh(tmp_path / "a.vtu", verts, faces, {"f": torch.arange(V)})  # integer fields are fine
+    assert (tmp_path / "a.vtu").stat().st_size > 0
+
+
+def test_intrinsic_delaunay_refuses_lengths_of_no_mesh() -> None:
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3]])
+    sq = torch.tensor([[1.0, 1.0, 1.0], [4.0, 1.0, 1.0]], dtype=torch.float64)
+    # edge (0, 2) is the second edge of face 0 (length^2 1) and the first of face 1 (4)
+    with pytest.raises(ValueError, match=r"disagree on 1 edges .*1 in face 0 and 4 in face 1"):
+        intrinsic_delaunay(sq, faces, lengths=True)
+    with pytest.raises(ValueError, match=r"1 faces have squared lengths that no triangle has"):
+        intrinsic_delaunay(torch.tensor([[1.0, 1.0, 9.0]], dtype=torch.float64), faces[:1])
+    # lengths of a real mesh (a needle included) pass, in a batch too
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1e-9]], dtype=torch.float64)
+    sq = tc.squared_edge_lengths(verts, faces)
+    out = intrinsic_delaunay(torch.stack([sq, 4 * sq]), faces, lengths=True)
+    assert out is not None
+
+
+def test_solve_needs_symmetric_finite_values_of_the_pattern(
+    tri3: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    verts, faces = tri3
+    mesh = tc.SimplexMesh(faces, verts.shape[0])
+    values = mesh.shifted_values(verts, 0.1)
+    B = torch.ones(verts.shape[0], dtype=verts.dtype)
+    x = mesh.solve(values, B)
+    A = mesh.pattern.sparse(values).to_dense()
+    torch.testing.assert_close(A @ x, B)
+    skew = values.clone()
+    skew[mesh.pattern.upper_pos] *= 3.0
+    with pytest.raises(ValueError, match=r"symmetric matrix: entries \(i, j\) and \(j, i\) differ"):
+        mesh.solve(skew, B)
+    with pytest.raises(ValueError, match=r"values must have shape \(\d+,\)"):
+        mesh.solve(values[:-1], B)
+    nan = values.clone()
+    nan[0] = float("nan")
+    with pytest.raises(ValueError, match="values must be finite"):
+        mesh.solve(nan, B)
+
+
+def test_laplacian_from_weights_checks_its_weights(tri3: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tri3
+    mesh = tc.SimplexMesh(faces, verts.shape[0])
+    w = mesh.cotan_weights(verts)
+    with pytest.raises(ValueError, match="weights must be finite"):
+        mesh.laplacian_from_weights(w * float("nan"))
+    with pytest.raises(TypeError, match="weights must be a floating point"):
+        mesh.laplacian_from_weights(torch.ones(mesh.num_edges, dtype=torch.int64))
+    torch.testing.assert_close(
+        mesh.laplacian_from_weights(w).to_dense(), tc.cotan_laplacian(verts, faces).to_dense()
+    )
+
+
+def test_mesh_report_of_a_mesh_of_other_simplices(tri3: tuple[torch.Tensor, torch.Tensor]) -> None:
+    verts, faces = tri3
+    with pytest.raises(
+        ValueError, match="mesh must be SimplexMesh\\(simplices, V\\) of the simplices"
+    ):
+        mesh_report(verts, faces, tc.SimplexMesh(faces[:5], verts.shape[0]))
+    with pytest.raises(ValueError, match=r"one mesh's positions \(V, m\), got \(2, 16, 3\)"):
+        mesh_report(torch.stack([verts, verts]), faces)
+    r = mesh_report(verts, faces, tc.SimplexMesh(faces, verts.shape[0]))
+    assert r.num_simplices == faces.shape[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--cut", "z:abc"], "optional ':fraction' in [0, 1], got 'z:abc'"),
+        (["--cut", "z:1.5"], "got 'z:1.5'"),
+        (["--elev", "nan"], "elev must be a finite angle"),
+        (["--azim", "inf"], "azim must be a finite angle"),
+    ],
+)
+def test_render_settings(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    mesh = str(DATA / "octopus-low.mesh")
+    assert main(["render", mesh, "--out", str(tmp_path / "x.png"), "--k", "8", *argv]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_render_out_below_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "file").write_text("")
+    assert main(["render", "--out", str(tmp_path / "file" / "x.png"), "--k", "8"]) == 2
+    assert "--out must be a file in a folder" in capsys.readouterr().err
+
+
+def test_faces_of_a_mixed_batch_are_explained() -> None:
+    sv, sf = load("spot.obj")
+    tv, tt = load("octopus-low.mesh")
+    surface = tc.compute_operators(sv, sf, k=8, gradients=False).to(torch.float32)
+    volume = tc.compute_operators(tv, tt, k=8, gradients=False).to(torch.float32)
+    net = tc.nn.DiffusionNet(
+        2, 3, C_width=8, N_block=1, outputs_at="faces", with_gradient_features=False
+    )
+    x = torch.zeros(surface.num_verts + volume.num_verts, 2)
+    with pytest.raises(ValueError, match=r"simplex dimensions differ .*batch them apart"):
+        net(x, [surface, volume])
+    assert net(x[: surface.num_verts], surface).shape == (sf.shape[0], 3)
+    assert np.isfinite(net(x[surface.num_verts :], volume).detach().numpy()).all()
