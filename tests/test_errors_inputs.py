@@ -154,3 +154,24 @@ def test_faces_of_a_mixed_batch_are_explained() -> None:
         net(x, [surface, volume])
     assert net(x[: surface.num_verts], surface).shape == (sf.shape[0], 3)
     assert np.isfinite(net(x[surface.num_verts :], volume).detach().numpy()).all()
+
+
+def test_settings_refused_when_built_and_coercions_refused(
+    tri3: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    verts, faces = tri3
+    with pytest.raises(TypeError, match="dropout must be a bool or a float"):
+        tc.nn.DiffusionNet(4, 3, dropout="0.5")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"method must be one of \('explicit'"):
+        tc.nn.LaplacianSmoothing(method="foo")
+    ops = tc.compute_operators(verts, faces, k=4)
+    with pytest.raises(TypeError, match=r"to\(\) takes one dtype"):
+        ops.to(torch.float32, torch.float64)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"to\(\) takes one dtype"):
+        tc.pack_operators([ops]).to(torch.float32, torch.float64)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"meshes\[1\] verts are torch.float32 .* all must match"):
+        tc.pack([(verts, faces), (verts.float(), faces)])
+    packed = tc.pack(m for m in [(verts, faces), (verts, faces)])  # any iterable of pairs
+    assert packed.verts.shape == (2 * verts.shape[0], 3)
+    block = tc.nn.DiffusionNetBlock(np.int64(6), mlp_hidden_dims=[np.int64(5)])
+    assert block.mlp_hidden_dims == (5,) and block.C_width == 6

@@ -80,9 +80,7 @@ class Operators:
     ) -> Operators:
         """A copy on ``device`` and/or with floating tensors of ``dtype`` (``ops.to(dtype)``
         also works, as for tensors)."""
-        if isinstance(device, torch.dtype):
-            device, dtype = None, device
-        device = check_device(device)
+        device, dtype = _device_and_dtype(device, dtype)
         return Operators(
             pattern=self.pattern.to(device) if device is not None else self.pattern,
             **_moved(self, ("mass", "L_values", "evals", "evecs", *_OPTIONAL), device, dtype),
@@ -123,6 +121,18 @@ class Operators:
             tensors["evecs"],
             **{k: tensors.get(k) for k in _OPTIONAL},
         )
+
+
+def _device_and_dtype(device: Any, dtype: Any) -> tuple[torch.device | None, Any]:
+    """``.to``'s arguments: ``(device, dtype)``, ``(dtype)`` or keywords, as for tensors."""
+    if isinstance(device, torch.dtype):
+        if dtype is not None:
+            raise TypeError(
+                f"to() takes one dtype, got {device} and {dtype}: call .to(device, dtype) or "
+                ".to(dtype)"
+            )
+        device, dtype = None, device
+    return check_device(device), dtype
 
 
 _STATE_KEYS = ("mass", "L_values", "evals", "evecs", "edges", "num_verts")
@@ -282,9 +292,7 @@ class PackedOperators:
     ) -> PackedOperators:
         """A copy on ``device`` and/or with floating tensors of ``dtype`` (``ops.to(dtype)``
         also works, as for tensors)."""
-        if isinstance(device, torch.dtype):
-            device, dtype = None, device
-        device = check_device(device)
+        device, dtype = _device_and_dtype(device, dtype)
         names = (
             "mass",
             "L_values",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import torch
@@ -55,12 +55,14 @@ class PackedMeshes:
         return SimplexMesh(self.simplices, self.verts.shape[0])
 
 
-def pack(meshes: Sequence[tuple[Tensor, Tensor]]) -> PackedMeshes:
+def pack(meshes: Sequence[tuple[Tensor, Tensor]] | Iterable[tuple[Tensor, Tensor]]) -> PackedMeshes:
     """Pack ``[(verts_i (V_i, m), simplices_i (S_i, n + 1)), ...]`` into one mesh.
 
     All meshes must share the simplex dimension n, the ambient dimension m, dtype and device.
     ``cotan_laplacian(p.verts, p.simplices)`` is then the block-diagonal Laplacian of all meshes.
     """
+    if not isinstance(meshes, Sequence):
+        meshes = list(meshes)  # a generator or another iterable of pairs
     if len(meshes) == 0:
         raise ValueError("pack needs at least one (verts, simplices) pair, got an empty sequence")
     verts_list: list[Tensor] = []
@@ -81,6 +83,12 @@ def pack(meshes: Sequence[tuple[Tensor, Tensor]]) -> PackedMeshes:
             raise ValueError(
                 f"meshes[{i}] has m = {v.shape[1]}, n = {s.shape[1] - 1} but meshes[0] has "
                 f"m = {verts_list[0].shape[1]}, n = {simp_list[0].shape[1] - 1}: all must match"
+            )
+        if verts_list and (v.dtype != verts_list[0].dtype or v.device != verts_list[0].device):
+            raise ValueError(
+                f"meshes[{i}] verts are {v.dtype} on {v.device} but meshes[0]'s are "
+                f"{verts_list[0].dtype} on {verts_list[0].device}: all must match (convert "
+                "them first, e.g. v.to(torch.float32))"
             )
         verts_list.append(v)
         simp_list.append(s.to(v.device) + offset)

@@ -13,7 +13,7 @@ from ..linalg.cholesky import spd_solve
 from ..simplex_mesh import OperatorValues, SimplexMesh
 from ._mesh import as_mesh
 
-_METHODS = ("explicit", "implicit", "taubin")
+_METHODS = SMOOTHING_METHODS = ("explicit", "implicit", "taubin")
 
 
 def default_step(

@@ -7,7 +7,7 @@ import math
 import torch
 from torch import Tensor, nn
 
-from ..functional.smoothing import check_step, laplacian_smoothing
+from ..functional.smoothing import SMOOTHING_METHODS, check_step, laplacian_smoothing
 from ..simplex_mesh import SimplexMesh
 
 
@@ -33,6 +33,8 @@ class LaplacianSmoothing(nn.Module):
         learn_step: bool = False,
     ) -> None:
         super().__init__()
+        if method not in SMOOTHING_METHODS:
+            raise ValueError(f"method must be one of {SMOOTHING_METHODS}, got {method!r}")
         self.method, self.iterations, self.taubin_mu = method, iterations, taubin_mu
         self.rebuild, self.pinned = rebuild, pinned
         if step is not None:
