@@ -63,11 +63,24 @@ def test_intrinsic_delaunay_refuses_lengths_of_no_mesh() -> None:
         intrinsic_delaunay(sq, faces, lengths=True)
     with pytest.raises(ValueError, match=r"1 faces have squared lengths that no triangle has"):
         intrinsic_delaunay(torch.tensor([[1.0, 1.0, 9.0]], dtype=torch.float64), faces[:1])
-    # lengths of a real mesh (a needle included) pass, in a batch too
+    good = torch.tensor([[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]], dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"\(e\.g\. 1 in face 0 and 4 in face 1 of batch 1\)"):
+        intrinsic_delaunay(torch.stack([good, sq]), faces, lengths=True)
+    # lengths of a real mesh (a needle included) pass, in a batch too, and the same as alone
     verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 1e-9]], dtype=torch.float64)
     sq = tc.squared_edge_lengths(verts, faces)
-    out = intrinsic_delaunay(torch.stack([sq, 4 * sq]), faces, lengths=True)
-    assert out is not None
+    alone = intrinsic_delaunay(sq, faces, lengths=True)
+    both = intrinsic_delaunay(torch.stack([sq, 4 * sq]), faces, lengths=True)
+    torch.testing.assert_close(both.sq_lengths[0], alone.sq_lengths)
+    torch.testing.assert_close(both.sq_lengths[1], 4 * alone.sq_lengths)
+    # float32 collinear faces (zero area: the triangle inequality holds only to rounding)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(50):
+        p0, p1 = torch.randn(2, 3, generator=g)
+        t = float(torch.rand(1, generator=g))
+        flat = torch.stack([p0, p1, p0 + t * (p1 - p0)])
+        sq32 = tc.squared_edge_lengths(flat, faces[:1])
+        assert intrinsic_delaunay(sq32, faces[:1], lengths=True).sq_lengths.shape == (1, 3)
 
 
 def test_solve_needs_symmetric_finite_values_of_the_pattern(
@@ -133,6 +146,19 @@ def test_render_settings(
     assert main(["render", mesh, "--out", str(tmp_path / "x.png"), "--k", "8", *argv]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_render_figure_defaults_and_numbers() -> None:
+    from torchcotan.render import render_figure
+
+    verts = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=torch.float64)
+    faces = torch.tensor([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    fig = render_figure(
+        verts, faces, field="evec:3", elev=torch.tensor([30.0]), azim=np.float32(10)
+    )
+    assert len(fig.axes) >= 2  # the field and the spectrum of the 4 eigenpairs the mesh has
+    with pytest.raises(ValueError, match="k = 5 is more than the 4 vertices"):
+        render_figure(verts, faces, k=5)
 
 
 def test_render_out_below_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -285,10 +285,15 @@ def test_numpy_integers_and_reals_are_taken(tris: tuple[torch.Tensor, torch.Tens
     from torchcotan.cleaning import remove_small_simplices
     from torchcotan.features import mesh_features
 
-    assert mesh_features(verts, faces, k=np.int64(4), hks=2, wks=2) is not None
+    a = mesh_features(verts, faces, k=np.int64(4), hks=np.int32(2), wks=2)
+    b = mesh_features(verts, faces, k=4, hks=2, wks=2)
+    assert a.keys() == b.keys() and all(np.array_equal(a[key], b[key]) for key in a)
+    from torchcotan.features import mesh_operators
 
+    assert mesh_operators(verts, faces, torch.tensor(4)).k == 4  # an integer 0-d tensor
     kept = remove_small_simplices(verts, faces, np.float32(0.1))
-    assert kept is not None
+    same = remove_small_simplices(verts, faces, 0.1)
+    assert all(torch.equal(x, y) for x, y in zip(kept, same, strict=True))
 
 
 @pytest.mark.parametrize(

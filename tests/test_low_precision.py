@@ -52,6 +52,10 @@ def test_diffusion_of_half_precision_features_on_a_small_mesh(dtype: torch.dtype
     # the rounding of x and of the result to the half dtype, nothing more
     tol = 4 * torch.finfo(dtype).eps * float(ref.abs().max())
     torch.testing.assert_close(out.float(), ref, rtol=0, atol=tol)
+    with torch.autocast("cpu", dtype=dtype):  # float32 features in an autocast region too
+        out32 = layer(x, ops).detach()
+    assert out32.dtype == torch.float32
+    torch.testing.assert_close(out32, ref, rtol=0, atol=1e-5 * float(ref.abs().max()))
     implicit = tc.nn.LearnedDiffusion(2, init_time=1e-2 * scale**2, method="implicit")
     ref = implicit(x, ops).detach()
     out = implicit(x.to(dtype), ops).detach()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numbers
 import operator
+from collections.abc import Iterable
 from typing import Any
 
 import torch
@@ -73,21 +74,35 @@ def check_real(value: Any, name: str) -> float:
 
 
 def as_int(value: Any) -> int | None:
-    """value as a Python int where it is an integer (int, numpy integer, anything with
-    ``__index__`` but a bool or a tensor), else None: for checks that raise their own error."""
-    if isinstance(value, (bool, Tensor)):
-        return None
+    """value as a Python int where ``check_int`` takes it (ints, numpy integers, integer 0-d
+    tensors; not bools), else None: for checks that raise their own error."""
     try:
-        return operator.index(value)
+        return check_int(value, "value")
     except TypeError:
         return None
 
 
-def as_real(value: Any) -> float | None:
-    """value as a float where it is a real number (Python or numpy, not a bool), else None."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+def as_positive_ints(values: Any) -> tuple[int, ...] | None:
+    """values as a tuple of ints >= 1 where they are an iterable of them (a list, a generator,
+    a numpy array; not a string), else None."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, Iterable):
         return None
-    return float(value)
+    out = []
+    for v in values:
+        i = as_int(v)
+        if i is None or i < 1:
+            return None
+        out.append(i)
+    return tuple(out)
+
+
+def as_real(value: Any) -> float | None:
+    """value as a float where ``check_real`` takes it (Python and numpy reals, one-element real
+    tensors; not bools), else None."""
+    try:
+        return check_real(value, "value")
+    except (TypeError, ValueError):
+        return None
 
 
 def check_int(value: Any, name: str) -> int:

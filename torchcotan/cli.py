@@ -21,6 +21,7 @@ import torch
 
 from . import __version__
 from .io import read_mesh, sample_mesh_path
+from .render import RENDER_K
 
 
 def _source(path: str | None) -> tuple[str, str]:
@@ -150,9 +151,6 @@ def _features(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-RENDER_K = 64  # render's default number of eigenpairs
-
-
 def _render(args: argparse.Namespace) -> int:
     from .render import render
 
@@ -160,15 +158,12 @@ def _render(args: argparse.Namespace) -> int:
     loaded = read_mesh(source)
     verts, simplices = loaded.verts, loaded.simplices
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    k = args.k
-    if k is None:  # the default: 64, or every vertex of a smaller mesh
-        k = min(RENDER_K, int(simplices.unique().numel()))
     render(
         args.out,
         verts,
         simplices,
         field=args.field,
-        k=k,
+        k=args.k,
         spectrum=not args.no_spectrum,
         cut=args.cut,
         cmap=args.cmap,

@@ -543,7 +543,9 @@ def save_mesh(
         fields: ``{name: (V,) or (V, C) array}``.
 
     Raises:
-        ValueError: a simplex dimension the formats have no cell type for (or lines and
+        TypeError: simplices that are not integer indices.
+        ValueError: indices outside [0, V), non-finite positions or fields, a folder or a
+            missing folder as the path, a simplex dimension the formats have no cell type for (or lines and
             tetrahedra for the triangle formats .off, .ply, .stl, .obj), fields of the wrong
             length, fields for a format that cannot hold them, a suffix meshio cannot write.
             ``.msh`` is written in Gmsh's format. (An OBJ's polylines are read, not written:

@@ -79,7 +79,12 @@ class Operators:
         dtype: torch.dtype | None = None,
     ) -> Operators:
         """A copy on ``device`` and/or with floating tensors of ``dtype`` (``ops.to(dtype)``
-        also works, as for tensors)."""
+        also works, as for tensors).
+
+        A narrower dtype must hold the operators: a value beyond its range or a positive mass
+        that would round to zero is a ValueError (rescale the mesh). Masses among its subnormal
+        numbers are kept, with fewer digits; ``compute_operators`` on float32 verts is stricter
+        and refuses masses below float32's smallest normal number."""
         device, dtype = _device_and_dtype(device, dtype)
         return Operators(
             pattern=self.pattern.to(device) if device is not None else self.pattern,
@@ -200,7 +205,11 @@ def _check_fits(obj: Any, names: Sequence[str], dtype: torch.dtype) -> None:
     tensors = [
         t for t in (getattr(obj, n) for n in names) if t is not None and t.is_floating_point()
     ]
-    top = max((float(t.abs().max()) for t in tensors if t.numel()), default=0.0)
+    top = 0.0
+    for t in tensors:
+        if t.numel():
+            lo, hi = t.aminmax()  # no copy, unlike abs().max()
+            top = max(top, -float(lo), float(hi))
     mass = obj.mass[obj.mass > 0]
     low = float(mass.min()) if mass.numel() else info.tiny
     if top <= info.max and low >= smallest:

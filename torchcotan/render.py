@@ -321,11 +321,14 @@ def plot_spectrum(
     ax.set_title("spectrum of L phi = lambda M phi", fontsize=9)
 
 
+RENDER_K = 64  # the default number of eigenpairs of a picture
+
+
 def render_figure(
     verts: Tensor,
     simplices: Tensor,
     field: str = "hks:4",
-    k: int = 64,
+    k: int | None = None,
     spectrum: bool = True,
     cut: str | None = None,
     cmap: str | None = None,
@@ -339,15 +342,20 @@ def render_figure(
     ``field`` as for ``field_values``; eigenfunctions get a diverging colour map centred on zero
     unless ``cmap`` is given (default otherwise: viridis); the fields of ``ROBUST_PERCENTILES``
     (mean-curvature) are coloured between those percentiles. See ``plot_field`` for the camera.
-    The spectrum needs ``k`` at most the number of vertices the simplices use (ValueError)."""
+    ``k`` eigenpairs are computed for the spectral fields and the spectrum: by default
+    ``RENDER_K`` (64), or as many as the simplices use vertices on a smaller mesh; a ``k`` above
+    that number is a ValueError."""
     from matplotlib.figure import Figure
 
     from .features import mesh_operators
     from .simplex_mesh import SimplexMesh
 
+    elev, azim = check_real(elev, "elev"), check_real(azim, "azim")
     for name_, angle in (("elev", elev), ("azim", azim)):
-        if not math.isfinite(check_real(angle, name_)):
+        if not math.isfinite(angle):
             raise ValueError(f"{name_} must be a finite angle in degrees, got {angle}")
+    if k is None:
+        k = min(RENDER_K, int(torch.as_tensor(simplices).unique().numel()))
     faces = surface(verts, simplices, cut)
     name = field.split(":")[0]
     needs_spectrum = spectrum or name in ("hks", "wks", "evec")

@@ -309,7 +309,8 @@ class SimplexMesh:
 
         Raises:
             ValueError: values that are not (nnz,) floating point, finite and symmetric (the
-                entries (i, j) and (j, i) equal to 1e-10 of the largest), or A not positive
+                entries (i, j) and (j, i) equal to 1e-10 of the largest, or 100 rounding units
+                in float32), or A not positive
                 definite (a zero diagonal entry names the vertex).
         """
         check_floating(values, "values")
@@ -322,7 +323,8 @@ class SimplexMesh:
         if self.num_edges:
             a, b = values[self.pattern.upper_pos].detach(), values[self.pattern.lower_pos].detach()
             gap = float((a - b).abs().max())
-            if gap > 1e-10 * float(values.detach().abs().max()):
+            tol = max(1e-10, 100 * torch.finfo(values.dtype).eps)
+            if gap > tol * float(values.detach().abs().max()):
                 raise ValueError(
                     f"values must be those of a symmetric matrix: entries (i, j) and (j, i) differ "
                     f"by up to {gap:.3g}"

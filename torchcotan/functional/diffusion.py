@@ -222,12 +222,14 @@ _HALF = (torch.float16, torch.bfloat16)
 def diffuse(x: Tensor, t: Tensor, ops: AnyOperators, method: str = "spectral") -> Tensor:
     """Diffuse each channel of x for its own time t_c; ``method`` is "spectral" or "implicit".
 
-    A float16 or bfloat16 x (an autocast region's activations) is diffused in float32, with
+    A float16 or bfloat16 x, or any x in an autocast region, is diffused in float32 with
     autocast off, and the result rounded back to x's dtype: a mesh's masses, times and decays
     fall below float16's normal numbers at ordinary sizes (a 2 cm object in metres)."""
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
-    if x.dtype in _HALF:  # masses and decays leave float16's range on meshes in common units
+    if x.dtype in _HALF or torch.is_autocast_enabled(x.device.type):
+        # masses and decays leave float16's range on meshes in common units: float32, and
+        # autocast (which would cast the products back to half) off
         with torch.autocast(x.device.type, enabled=False):
             return diffuse(x.float(), t.float(), ops, method).to(x.dtype)
     return spectral_diffusion(x, t, ops) if method == "spectral" else implicit_diffusion(x, t, ops)

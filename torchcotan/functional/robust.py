@@ -216,28 +216,33 @@ def _halfedge_lengths(sq: Tensor) -> Tensor:
 
 def _check_given_lengths(sq: Tensor, elen: Tensor, first: np.ndarray, second: np.ndarray) -> None:
     """Squared lengths given per face must describe one triangle mesh: the two faces of an
-    edge give it the same length (to 1e-6 relative) and every face satisfies the triangle
-    inequality (to rounding: needles are kept)."""
+    edge give it the same length and every face satisfies the triangle inequality, both to the
+    dtype's rounding (needles and collinear faces are kept)."""
     d = sq.detach()
+    eps = torch.finfo(d.dtype).eps
     a, b = elen.detach()[:, first], elen.detach()[:, second]
-    differ = (a - b).abs() > 1e-6 * torch.maximum(a, b)
+    differ = (a - b).abs() > max(1e-6, 64 * eps) * torch.maximum(a, b)
     if bool(differ.any()):
-        i = int(differ.reshape(-1).nonzero()[0, 0]) % max(len(first), 1)
+        flat = int(differ.reshape(-1).nonzero()[0, 0])
+        i, batch = flat % len(first), flat // len(first)
+        where = f" of batch {batch}" if d.shape[0] > 1 else ""
         raise ValueError(
             f"the squared lengths disagree on {int(differ.sum())} edges shared by two faces (e.g. "
-            f"{float(a.reshape(-1)[i]):.6g} in face {int(first[i]) // 3} and "
-            f"{float(b.reshape(-1)[i]):.6g} in face {int(second[i]) // 3}): an edge has one "
-            "length"
+            f"{float(a.reshape(-1)[flat]):.6g} in face {int(first[i]) // 3} and "
+            f"{float(b.reshape(-1)[flat]):.6g} in face {int(second[i]) // 3}{where}): an edge "
+            "has one length"
         )
     length = d.clamp_min(0).sqrt()
     longest = length.max(-1).values
     slack = length.sum(-1) - 2 * longest  # < 0: no triangle has these sides
-    broken = slack < -1e-12 * longest
+    broken = slack < -16 * eps * longest
     if bool(broken.any()):
+        flat = int(broken.reshape(-1).nonzero()[0, 0])
+        where = f" of batch {flat // d.shape[-2]}" if d.shape[0] > 1 else ""
         raise ValueError(
             f"{int(broken.sum())} faces have squared lengths that no triangle has (the triangle "
-            f"inequality fails, e.g. face {int(broken.reshape(-1).nonzero()[0, 0]) % d.shape[-2]}: "
-            f"{[round(float(x), 6) for x in d.reshape(-1, 3)[int(broken.reshape(-1).nonzero()[0, 0])]]})"
+            f"inequality fails, e.g. face {flat % d.shape[-2]}{where}: "
+            f"{[round(float(x), 6) for x in d.reshape(-1, 3)[flat]]})"
         )
 
 

@@ -103,6 +103,11 @@ def heat_kernel_signature(
     Returns:
         (V, T) signatures, differentiable w.r.t. evals and evecs (default times are computed
         from the detached evals: constants of the gradient).
+
+    Raises:
+        ValueError: negative eigenvalues (beyond rounding: L is positive semidefinite), times
+            that are negative or not finite, masses of the wrong shape or whose total is not
+            finite and positive. TypeError: masses that are not a tensor.
     """
     check_eigenpairs(evals, evecs)
     times = check_count_or_tensor(times, "times")

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_int, as_real, check_floating, check_like_params
+from .._checks import as_int, as_positive_ints, as_real, check_floating, check_like_params
 from ..functional.gradients import apply_vertex_gradient
 from ..operators import Operators, PackedOperators, pack_operators
 from ._mlp import dropout_keep, mini_mlp
@@ -94,14 +94,14 @@ class DiffusionNetBlock(nn.Module):
         if width is None or width < 1:
             raise ValueError(f"C_width must be an int >= 1, got {C_width!r}")
         C_width = width
-        given = (C_width, C_width) if mlp_hidden_dims is None else mlp_hidden_dims
-        dims = [as_int(h) for h in given] if isinstance(given, Sequence) else [None]
-        if isinstance(given, str) or not all(h is not None and h >= 1 for h in dims):
+        dims = as_positive_ints((C_width, C_width) if mlp_hidden_dims is None else mlp_hidden_dims)
+        if dims is None:
             raise ValueError(f"mlp_hidden_dims must be ints >= 1, got {mlp_hidden_dims!r}")
-        hidden = tuple(h for h in dims if h is not None)
-        if not isinstance(dropout, bool) and as_real(dropout) is None:
+        hidden = dims
+        rate = (0.5 if dropout else 0.0) if isinstance(dropout, bool) else as_real(dropout)
+        if rate is None:
             raise TypeError(f"dropout must be a bool or a float in [0, 1), got {dropout!r}")
-        p = (0.5 if dropout else 0.0) if isinstance(dropout, bool) else float(dropout)
+        p = rate
         if not 0.0 <= p < 1.0:
             raise ValueError(f"dropout must be a bool or a probability in [0, 1), got {dropout!r}")
         self.C_width, self.mlp_hidden_dims, self.dropout = C_width, hidden, p

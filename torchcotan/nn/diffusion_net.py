@@ -7,7 +7,14 @@ from collections.abc import Callable, Sequence
 
 from torch import Tensor, nn
 
-from .._checks import LOG_HINT, as_int, check_finite, check_floating, check_like_params
+from .._checks import (
+    LOG_HINT,
+    as_int,
+    as_positive_ints,
+    check_finite,
+    check_floating,
+    check_like_params,
+)
 from ..operators import Operators, PackedOperators, pack_operators
 from .blocks import DiffusionNetBlock, global_pool
 
@@ -77,14 +84,13 @@ class DiffusionNet(nn.Module):
                 raise ValueError(f"{name} must be a positive int, got {given!r}")
             sizes.append(value)
         C_in, C_out, C_width, N_block = sizes
-        if mlp_hidden_dims is not None and (
-            isinstance(mlp_hidden_dims, (str, bytes))
-            or not isinstance(mlp_hidden_dims, Sequence)
-            or any(as_int(h) is None or h < 1 for h in mlp_hidden_dims)
-        ):
-            raise ValueError(
-                f"mlp_hidden_dims must be a sequence of positive ints, got {mlp_hidden_dims!r}"
-            )
+        if mlp_hidden_dims is not None:
+            dims = as_positive_ints(mlp_hidden_dims)  # a list, a generator, a numpy array
+            if dims is None:
+                raise ValueError(
+                    f"mlp_hidden_dims must be a sequence of positive ints, got {mlp_hidden_dims!r}"
+                )
+            mlp_hidden_dims = dims
         if last_activation is not None and not callable(last_activation):
             raise TypeError(
                 "last_activation must be None or a callable (e.g. torch.nn.LogSoftmax(dim=-1)), "
