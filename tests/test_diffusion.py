@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import pickle
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,20 +51,36 @@ def test_cache_roundtrip_and_key(tmp_path: Path) -> None:
     assert len(list(tmp_path.glob("*.pt"))) == 3
 
 
-def test_corrupt_cache_raises(tmp_path: Path) -> None:
+def test_damaged_cache_is_recomputed_with_a_warning(tmp_path: Path) -> None:
+    verts, tets = load("octopus-low.mesh")
+    good = tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+    (path,) = tmp_path.glob("*.pt")
+    rng = np.random.default_rng(0)
+    damaged = [b"not a tensor file"] + [rng.bytes(int(rng.integers(1, 2000))) for _ in range(20)]
+    for content in damaged:  # random bytes: torch.load raised IndexError on some
+        path.write_bytes(content)
+        with pytest.warns(RuntimeWarning, match=r"cannot use the operator cache file .*damaged"):
+            again = tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+        torch.testing.assert_close(again.evals, good.evals)
+        assert torch.equal(again.mass, good.mass)
+        # the file was rewritten: the next call reads it without a warning
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            read = tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+        assert torch.equal(read.evecs, again.evecs)
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no temporary files left
+
+
+def test_cache_file_of_another_mesh_is_recomputed(tmp_path: Path) -> None:
     verts, tets = load("octopus-low.mesh")
     tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
     (path,) = tmp_path.glob("*.pt")
-    path.write_bytes(b"not a tensor file")
-    with pytest.raises(
-        ValueError, match=r"cannot read the operator cache file .*\(delete it to recompute\)"
-    ):
-        tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
-    rng = np.random.default_rng(0)
-    for _ in range(40):  # random bytes: torch.load raised IndexError on some
-        path.write_bytes(rng.bytes(int(rng.integers(1, 2000))))
-        with pytest.raises(ValueError, match=r"cannot read the operator cache file"):
-            tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+    other_verts, other_faces = kuhn_mesh(2, k=4, jitter=0.1)
+    other = tc.compute_operators(other_verts.to(verts.dtype), other_faces, k=5)
+    torch.save(other.state(), path)  # a file copied in under this mesh's name
+    with pytest.warns(RuntimeWarning, match=r"holds the operators of another mesh"):
+        ops = tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
+    assert ops.num_verts == verts.shape[0] and torch.equal(ops.simplices, tets.to(torch.int64))
 
 
 def test_operators_pickle_and_move() -> None:

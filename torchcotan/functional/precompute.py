@@ -7,6 +7,7 @@ import contextlib
 import hashlib
 import os
 import tempfile
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -89,8 +90,9 @@ def compute_operators(
             the full matrix, with which spectral diffusion projects onto the eigenbasis).
         cache_dir: if given, results are stored there under a content hash of the inputs and
             parameters, written atomically (a temporary file renamed into place), so concurrent
-            writers (DataLoader workers) are safe. A cache file that cannot be read raises an
-            error naming it; nothing is silently recomputed.
+            writers (DataLoader workers) are safe. A cache file that cannot be read, or that
+            holds operators of another mesh, is recomputed and overwritten with a
+            ``RuntimeWarning`` naming it (never silently, never an error).
         gradients: also build the per-vertex gradient operator and its frames
             (``functional.gradients``; DiffusionNet's spatial gradient features need them).
         robust: use the robust operators, which any mesh can be given (needles, zero-area and
@@ -131,15 +133,9 @@ def compute_operators(
         key = _cache_key(verts, simplices, k, kind, gradients, robust)
         path = Path(cache_dir) / f"{key}.pt"
         if path.is_file():
-            try:
-                state = torch.load(path, weights_only=True)
-                ops = Operators.from_state(state)
-            except Exception:  # torch.load raises many kinds on a damaged file
-                raise ValueError(
-                    f"cannot read the operator cache file {str(path)!r} (delete it to recompute): "
-                    "it is damaged or was written by another version of torchcotan"
-                ) from None
-            return ops.to(device=verts.device)
+            ops = _read_cached(path, verts, simplices)
+            if ops is not None:
+                return ops.to(device=verts.device)
     mass_values = None
     with torch.no_grad(), _one_thread_below(int(simplices.shape[0])):
         mesh = SimplexMesh(simplices.to(verts.device), verts.shape[0])
@@ -191,6 +187,27 @@ def compute_operators(
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return ops
+
+
+def _read_cached(path: Path, verts: Tensor, simplices: Tensor) -> Operators | None:
+    """The operators stored at path, or None (with a warning) when the file is damaged or does
+    not belong to this mesh; the caller then recomputes them and overwrites the file."""
+    try:
+        ops = Operators.from_state(torch.load(path, weights_only=True))
+    except Exception as err:  # torch.load raises many kinds on a damaged file
+        why = f"it is damaged ({type(err).__name__})"
+    else:
+        if ops.num_verts == verts.shape[0] and torch.equal(
+            ops.simplices, simplices.detach().cpu().to(torch.int64)
+        ):
+            return ops
+        why = "it holds the operators of another mesh"
+    warnings.warn(
+        f"cannot use the operator cache file {str(path)!r}: {why}; recomputing and overwriting it",
+        RuntimeWarning,
+        stacklevel=3,
+    )
+    return None
 
 
 def _check_representable(verts: Tensor, L: Tensor, mass: Tensor, *others: Tensor | None) -> None:
