@@ -197,8 +197,11 @@ def _read_cached(path: Path, verts: Tensor, simplices: Tensor) -> Operators | No
     except Exception as err:  # torch.load raises many kinds on a damaged file
         why = f"it is damaged ({type(err).__name__})"
     else:
-        if ops.num_verts == verts.shape[0] and torch.equal(
-            ops.simplices, simplices.detach().cpu().to(torch.int64)
+        stored = ops.simplices
+        if (
+            ops.num_verts == verts.shape[0]
+            and stored is not None
+            and torch.equal(stored, simplices.detach().cpu().to(torch.int64))
         ):
             return ops
         why = "it holds the operators of another mesh"
