@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import numbers
 import operator
 from collections.abc import Iterable
@@ -139,10 +140,79 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
             f"an n-simplex needs ambient dimension m >= n: simplices have n = {n}, {name} have m = {m}"
             " (simplices are rows of n + 1 vertex indices, shape (S, n + 1))"
         )
-    if verts.numel() and not bool(torch.isfinite(verts).all()):
-        raise ValueError(f"{name} must be finite, got NaN or Inf coordinates")
+    if verts.numel():
+        _check_coordinate_range(verts, n, name)
     batched = verts.ndim == 3
     return (verts if batched else verts.unsqueeze(0)), batched
+
+
+# Volumes and weights are computed in float64 whatever the input: squared edge lengths and
+# volumes must stay between 2^-1002 and 2^1000, and the largest volume a mesh can have 2^20 above the output
+# dtype's smallest normal number (a quarter of its exponent range where that is less: 2^7.5 for
+# float16).
+_LOG2_KERNEL_MAX = 1000.0
+_LOG2_KERNEL_MIN = -1002.0  # float64's smallest normal number is 2^-1022
+_LOG2_MARGIN = 20.0
+
+
+def _power_of_two(log2: float) -> str:
+    """2^log2 in decimal, also where a float cannot hold it (2^-1200 is "5.81e-362")."""
+    exponent = math.floor(log2 * math.log10(2.0))
+    return f"{10.0 ** (log2 * math.log10(2.0) - exponent):.3g}e{exponent:+d}"
+
+
+def _check_size(
+    log2_d: float, n: int, dtype: torch.dtype, what: str, thing: str, example: str
+) -> None:
+    """The n-volumes of simplices with edges up to 2^log2_d long fit the kernels' float64 and do
+    not all underflow ``dtype`` (``what`` says what spans the mesh; ``thing`` is to be scaled,
+    as in ``example``)."""
+    info = torch.finfo(dtype)
+    low, high = math.log2(info.tiny), math.log2(info.max)
+    margin = min(_LOG2_MARGIN, (high - low) / 4)
+    scale_up = f"scale {thing} up (e.g. {example})"
+    if n * log2_d < low + margin:
+        raise ValueError(
+            f"{what}: the {n}-volumes of such a mesh (at most {_power_of_two(n * log2_d)}) are "
+            f"within 2^{margin:g} of {dtype}'s smallest normal number {info.tiny:.3g}, so masses "
+            f"and volumes would underflow to zero or lose their digits; {scale_up}"
+            + (" or use float64" if dtype != torch.float64 else "")
+        )
+    if 2 * log2_d < _LOG2_KERNEL_MIN:  # curves: lengths fit, their squares do not
+        raise ValueError(
+            f"{what}: the squared edge lengths of such a mesh (at most "
+            f"{_power_of_two(2 * log2_d)}) underflow the float64 the kernels compute in; "
+            f"{scale_up}"
+        )
+    if max(2, n) * log2_d > _LOG2_KERNEL_MAX:
+        raise ValueError(
+            f"{what}: the squared edge lengths and {n}-volumes of such a mesh (up to "
+            f"{_power_of_two(max(2, n) * log2_d)}) overflow the float64 the kernels compute in; "
+            f"scale {thing} down (e.g. {example})"
+        )
+
+
+def _check_coordinate_range(verts: Tensor, n: int, name: str) -> None:
+    """Finite coordinates (NaN and Inf propagate through min and max), and a span the volume
+    computations can represent: one host synchronisation.
+
+    A mesh whose coordinates span s has edges no longer than d = s sqrt(m) and n-volumes no larger
+    than d^n: where that is within 2^20 of the smallest normal number of verts' dtype, every
+    volume and mass would underflow to zero or lose its digits (a float32 surface spanning 1e-17,
+    a float64 one spanning 1e-152); where d^2 or d^n passes 2^1000, the float64 the kernels
+    compute in overflows (volumes that only pass the dtype's range are refused once computed)."""
+    try:
+        lo, hi = (float(t) for t in torch.aminmax(verts.detach()))
+    except RuntimeError:  # under vmap values cannot be read: the checks pass
+        return
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        raise ValueError(f"{name} must be finite, got NaN or Inf coordinates")
+    span = hi - lo
+    if span == 0.0 or n < 1:
+        return  # one point: every simplex is degenerate (zero volume, zero weight)
+    log2_d = math.log2(span) + 0.5 * math.log2(verts.shape[-1])
+    what = f"{name} span {span:.3g}"
+    _check_size(log2_d, n, verts.dtype, what, "the coordinates", f"{name} / {name}.abs().max()")
 
 
 def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> tuple[Tensor, bool]:
@@ -177,11 +247,21 @@ def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]
             f"got {tuple(sq.shape)}"
         )
     if sq.numel():
-        if not bool(torch.isfinite(sq).all()):
+        lo, hi = (float(t) for t in torch.aminmax(sq.detach()))
+        if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError("sq_lengths must be finite, got NaN or Inf")
-        if bool((sq < 0).any()):
+        if lo < 0:
             raise ValueError(
-                "sq_lengths must be non-negative (squared lengths), got negative values"
+                f"sq_lengths must be non-negative (squared lengths), got values down to {lo:.3g}"
+            )
+        if hi > 0:
+            _check_size(
+                0.5 * math.log2(hi),
+                n,
+                sq.dtype,
+                f"the longest edge of sq_lengths is {math.sqrt(hi):.3g}",
+                "the squared lengths",
+                "sq_lengths / sq_lengths.max()",
             )
     return (sq if sq.ndim == 3 else sq.unsqueeze(0)), sq.ndim == 3
 

@@ -1,0 +1,112 @@
+"""Meshes too small or too large for their dtype are refused with a message, never answered with
+zero masses, zero weights or Inf volumes; meshes inside the range scale exactly."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import pytest
+import torch
+from conftest import kuhn_mesh
+
+import torchcotan as tc
+
+Call = Callable[[torch.Tensor, torch.Tensor], object]
+
+CALLS: dict[str, Call] = {
+    "simplex_volumes": tc.simplex_volumes,
+    "mass_matrix": tc.mass_matrix,
+    "cotan_weights": tc.cotan_weights,
+    "cotan_laplacian": tc.cotan_laplacian,
+    "compute_operators": lambda v, s: tc.compute_operators(v, s, k=3, gradients=False),
+}
+
+
+@pytest.mark.parametrize("name", list(CALLS))
+@pytest.mark.parametrize(
+    ("n", "dtype", "scale"),
+    [
+        (2, torch.float32, 1e-18),  # areas of 1e-37 and less, at float32's smallest normal
+        (3, torch.float32, 1e-12),  # volumes of 1e-37
+        (2, torch.float64, 1e-160),  # float64 areas of 1e-320: subnormal
+        (2, torch.float16, 1e-2),  # float16 areas of 1e-5, below its smallest normal 6e-5
+        (1, torch.float64, 1e-160),  # lengths of 1e-160 fit, their squares do not
+    ],
+)
+def test_meshes_too_small_for_their_dtype_are_refused(
+    name: str, n: int, dtype: torch.dtype, scale: float
+) -> None:
+    verts, simplices = kuhn_mesh(n, k=3, jitter=0.1)
+    small = (verts * scale).to(dtype)
+    refused = (
+        r"verts span .*(smallest normal number|underflow the float64).* scale the coordinates up"
+    )
+    with pytest.raises(ValueError, match=refused):
+        CALLS[name](small, simplices)
+
+
+@pytest.mark.parametrize("name", ["simplex_volumes", "mass_matrix", "cotan_laplacian"])
+def test_meshes_too_large_for_float64_are_refused(name: str) -> None:
+    verts, tets = kuhn_mesh(3, k=2, jitter=0.1)  # volumes of 1e330: they were zero (degenerate)
+    with pytest.raises(ValueError, match=r"verts span .* overflow the float64"):
+        CALLS[name](verts * 1e110, tets)
+
+
+def test_volumes_that_pass_float32s_range_are_refused() -> None:
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.1)
+    big = (verts * 1e20).float()  # areas of 5e38: Inf in float32, finite in float64
+    for name in ("simplex_volumes", "mass_matrix"):
+        with pytest.raises(
+            ValueError, match=r"simplex volumes must be finite.* too large for torch.float32"
+        ):
+            CALLS[name](big, faces)
+    with pytest.raises(ValueError, match=r"operators of this mesh overflow torch.float32"):
+        CALLS["compute_operators"](big, faces)  # computed in float64, refused when rounded
+    assert bool(torch.isfinite(tc.simplex_volumes(big.double(), faces)).all())
+
+
+@pytest.mark.parametrize(
+    ("n", "dtype", "scale"),
+    [
+        (2, torch.float32, 1e-15),
+        (2, torch.float32, 1e15),
+        (3, torch.float32, 1e-10),
+        (2, torch.float64, 1e-145),
+        (2, torch.float64, 1e145),
+        (3, torch.float64, 1e-95),
+        (3, torch.float64, 1e95),
+        (1, torch.float64, 1e-145),
+    ],
+)
+def test_meshes_inside_the_range_scale_exactly(n: int, dtype: torch.dtype, scale: float) -> None:
+    verts, simplices = kuhn_mesh(n, k=3, jitter=0.1)
+    if n == 1:
+        verts = torch.cat([verts, verts.square()], 1)  # a curve in the plane
+    rtol = 1e-5 if dtype == torch.float32 else 1e-12
+    vol = tc.simplex_volumes(verts, simplices)
+    mass = tc.mass_matrix(verts, simplices).values()
+    _, w = tc.cotan_weights(verts, simplices)
+    got_vol = tc.simplex_volumes((verts * scale).to(dtype), simplices).double()
+    got_mass = tc.mass_matrix((verts * scale).to(dtype), simplices).values().double()
+    _, got_w = tc.cotan_weights((verts * scale).to(dtype), simplices)
+    # volumes scale as s^n and cotan weights as s^(n - 2) (the dtype's rounding of verts aside)
+    torch.testing.assert_close(got_vol / scale**n, vol, rtol=rtol, atol=0)
+    torch.testing.assert_close(got_mass / scale**n, mass, rtol=rtol, atol=0)
+    # some weights of the Kuhn cubes are zero up to rounding: compared at the largest's scale
+    scaled_w = got_w.double() / scale ** (n - 2)
+    torch.testing.assert_close(scaled_w, w, rtol=rtol, atol=rtol * float(w.abs().max()))
+
+
+def test_squared_lengths_out_of_range_are_refused() -> None:
+    verts, tets = kuhn_mesh(3, k=2, jitter=0.1)
+    mesh = tc.SimplexMesh(tets)
+    sq = mesh.squared_edge_lengths(verts)
+    for bad, what in ((sq * 1e-210, "smallest normal"), (sq * 1e210, "overflow the float64")):
+        with pytest.raises(ValueError, match=rf"longest edge of sq_lengths .* {what}"):
+            mesh.simplex_volumes_intrinsic(bad)
+        with pytest.raises(ValueError, match=rf"longest edge of sq_lengths .* {what}"):
+            tc.cotan_laplacian_intrinsic(bad, tets)
+    vol = mesh.simplex_volumes_intrinsic(sq * 1e-180)  # inside: volumes of 1e-270
+    torch.testing.assert_close(vol / 1e-270, mesh.simplex_volumes(verts), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError, match=r"non-negative .* got values down to -2"):
+        mesh.simplex_volumes_intrinsic(sq - 3.0)
