@@ -73,14 +73,19 @@ def test_damaged_cache_is_recomputed_with_a_warning(tmp_path: Path) -> None:
 
 def test_cache_file_of_another_mesh_is_recomputed(tmp_path: Path) -> None:
     verts, tets = load("octopus-low.mesh")
-    tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
-    (path,) = tmp_path.glob("*.pt")
-    other_verts, other_faces = kuhn_mesh(2, k=4, jitter=0.1)
-    other = tc.compute_operators(other_verts.to(verts.dtype), other_faces, k=5)
-    torch.save(other.state(), path)  # a file copied in under this mesh's name
+    mine, theirs = tmp_path / "mine", tmp_path / "theirs"
+    want = tc.compute_operators(verts, tets, k=5, cache_dir=mine)
+    tc.compute_operators(verts * 2.0, tets, k=5, cache_dir=theirs)  # same connectivity
+    ((path,), (other,)) = (list(mine.glob("*.pt")), list(theirs.glob("*.pt")))
+    path.write_bytes(other.read_bytes())  # a file copied in under this mesh's name
     with pytest.warns(RuntimeWarning, match=r"holds the operators of another mesh"):
-        ops = tc.compute_operators(verts, tets, k=5, cache_dir=tmp_path)
-    assert ops.num_verts == verts.shape[0] and torch.equal(ops.simplices, tets.to(torch.int64))
+        ops = tc.compute_operators(verts, tets, k=5, cache_dir=mine)
+    assert torch.equal(ops.mass, want.mass)
+    state = torch.load(path, weights_only=True)
+    del state["cache_key"]  # a bare Operators.state() saved there
+    torch.save(state, path)
+    with pytest.warns(RuntimeWarning, match=r"holds the operators of another mesh"):
+        tc.compute_operators(verts, tets, k=5, cache_dir=mine)
 
 
 def test_operators_pickle_and_move() -> None:

@@ -175,11 +175,11 @@ def test_float32_operators_that_overflow_are_said(tris: tuple[torch.Tensor, torc
     big = torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1) * 1e20
     with pytest.raises(ValueError, match=r"operators of this mesh overflow torch\.float32"):
         tc.compute_operators(big.float(), faces, k=4)
-    tiny = big * 1e-40
-    with pytest.raises(ValueError, match=r"overflow torch\.float32 .*rescale the mesh"):
+    tiny = big * 1e-40  # eigenvalues would overflow, but its masses underflow first
+    with pytest.raises(ValueError, match=r"verts span 1e-20: .*float32's smallest normal"):
         tc.compute_operators(tiny.float(), faces, k=4)
     tets, cells = kuhn_mesh(3, k=2)
-    with pytest.raises(ValueError, match=r"operators of this mesh underflow torch\.float32"):
+    with pytest.raises(ValueError, match=r"verts span 1e-15: .* underflow to zero"):
         tc.compute_operators((tets * 1e-15).float(), cells, k=4)  # masses of 1e-46
     ops = tc.compute_operators(big, faces, k=4)  # float64 holds them
     assert bool(torch.isfinite(ops.mass).all()) and bool(torch.isfinite(ops.evals).all())
@@ -267,6 +267,38 @@ def test_operators_that_disagree_in_shape_are_refused(
         tc.Operators(state["mass"].long(), ops.L_values, ops.pattern, ops.evals, ops.evecs)
     again = tc.Operators.from_state(state)  # the untouched state still round-trips
     assert torch.equal(again.evecs, ops.evecs)
+
+
+def test_states_whose_pattern_or_values_are_damaged_are_refused(
+    tris: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    """Before, a wrong num_verts wrote out of bounds in the numba layout (a segfault), reversed
+    or repeated edges gave an unsymmetric L, NaN masses and out-of-range simplices were kept."""
+    verts, faces = tris
+    state = tc.compute_operators(verts, faces, k=4).state()
+    edges = state["edges"]
+    assert isinstance(edges, torch.Tensor)
+    cases = [
+        ({"num_verts": 10}, ValueError, r"pairs 0 <= lo < hi < num_verts = 10"),
+        ({"num_verts": -1}, ValueError, r"num_verts'\] must be a non-negative int"),
+        ({"num_verts": 16.0}, ValueError, r"num_verts'\] must be a non-negative int"),
+        ({"edges": edges.flip(1)}, ValueError, r"lo >= hi"),
+        ({"edges": edges - edges.max()}, ValueError, r"values in \[-"),
+        ({"edges": torch.cat([edges, edges[:1]])}, ValueError, r"sorted and unique"),
+        ({"edges": edges.flip(0)}, ValueError, r"sorted and unique"),
+        ({"edges": edges[:, 0]}, ValueError, r"shape \(E, 2\)"),
+        ({"edges": edges.double()}, TypeError, r"integer tensor \(E, 2\), got torch.float64"),
+        (
+            {"mass": torch.full_like(state["mass"], float("nan"))},
+            ValueError,
+            r"mass'\] must be finite",
+        ),  # type: ignore[arg-type]
+        ({"mass": -state["mass"]}, ValueError, r"mass'\] must be non-negative"),  # type: ignore[operator]
+        ({"simplices": faces + 100}, ValueError, r"simplices must index the 16 vertices"),
+    ]
+    for change, kind, message in cases:
+        with pytest.raises(kind, match=message):
+            tc.Operators.from_state({**state, **change})
 
 
 def test_layers_refuse_a_string_for_ops(tris: tuple[torch.Tensor, torch.Tensor]) -> None:

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from ._checks import check_device
+from ._checks import as_int, check_device, check_finite
 from .linalg.pattern import SparsityPattern
 
 _OPTIONAL = ("grad_values", "frames", "simplices", "mass_values")
@@ -117,7 +117,14 @@ class Operators:
                 f"state lacks {missing}: Operators.from_state needs the dict of Operators.state()"
             )
         tensors = {k: v for k, v in state.items() if isinstance(v, Tensor)}
-        pattern = SparsityPattern.from_edges(tensors["edges"], int(state["num_verts"]))
+        num_verts = _check_state_edges(state["edges"], state["num_verts"])
+        pattern = SparsityPattern.from_edges(tensors["edges"], num_verts)
+        for name in ("mass", "L_values", "evals", "evecs", *_OPTIONAL):
+            t = state.get(name)
+            if name != "simplices" and isinstance(t, Tensor) and t.is_floating_point():
+                check_finite(t, f"state[{name!r}]")
+        if isinstance(state["mass"], Tensor) and bool((state["mass"] < 0).any()):
+            raise ValueError("state['mass'] must be non-negative (vertex masses)")
         return Operators(
             tensors["mass"],
             tensors["L_values"],
@@ -141,6 +148,34 @@ def _device_and_dtype(device: Any, dtype: Any) -> tuple[torch.device | None, Any
 
 
 _STATE_KEYS = ("mass", "L_values", "evals", "evecs", "edges", "num_verts")
+
+
+def _check_state_edges(edges: Any, num_verts: Any) -> int:
+    """A state's edges: (E, 2) integers, ``0 <= lo < hi < num_verts``, sorted and unique (what
+    ``SparsityPattern.from_edges`` builds its layout from, unchecked); returns num_verts."""
+    V = as_int(num_verts)
+    if V is None or V < 0:
+        raise ValueError(f"state['num_verts'] must be a non-negative int, got {num_verts!r}")
+    if not isinstance(edges, Tensor) or edges.is_floating_point() or edges.is_complex():
+        got = edges.dtype if isinstance(edges, Tensor) else type(edges).__name__
+        raise TypeError(f"state['edges'] must be an integer tensor (E, 2), got {got}")
+    if edges.ndim != 2 or edges.shape[1] != 2:
+        raise ValueError(f"state['edges'] must have shape (E, 2), got {tuple(edges.shape)}")
+    if edges.shape[0] == 0:
+        return V
+    e = edges.detach().cpu().to(torch.int64)
+    lo, hi = e[:, 0], e[:, 1]
+    if not bool(((lo >= 0) & (lo < hi) & (hi < V)).all()):
+        raise ValueError(
+            f"state['edges'] must hold pairs 0 <= lo < hi < num_verts = {V}, got values in "
+            f"[{int(e.min())}, {int(e.max())}] (or pairs with lo >= hi)"
+        )
+    key = lo * V + hi
+    if not bool((key[1:] > key[:-1]).all()):
+        raise ValueError(
+            "state['edges'] must be sorted and unique (as Operators.state() saves them)"
+        )
+    return V
 
 
 def _check_operators(ops: Operators) -> None:
@@ -177,11 +212,18 @@ def _check_operators(ops: Operators) -> None:
                 f"Operators.{name} must have shape {shape} for a pattern of {V} vertices and "
                 f"{nnz} entries (and {k} eigenpairs), got {tuple(t.shape)}"
             )
-    if ops.simplices is not None and (ops.simplices.ndim != 2 or ops.simplices.is_floating_point()):
-        raise ValueError(
-            f"Operators.simplices must be an integer tensor (S, n + 1), got "
-            f"{ops.simplices.dtype} of shape {tuple(ops.simplices.shape)}"
-        )
+    if ops.simplices is not None:
+        if ops.simplices.ndim != 2 or ops.simplices.is_floating_point():
+            raise ValueError(
+                f"Operators.simplices must be an integer tensor (S, n + 1), got "
+                f"{ops.simplices.dtype} of shape {tuple(ops.simplices.shape)}"
+            )
+        if ops.simplices.numel():
+            lo, hi = (int(t) for t in torch.aminmax(ops.simplices))
+            if lo < 0 or hi >= V:
+                raise ValueError(
+                    f"Operators.simplices must index the {V} vertices, got indices in [{lo}, {hi}]"
+                )
     floats = [
         t
         for t in (getattr(ops, n) for n in ("mass", "L_values", "evals", "evecs", *_OPTIONAL))

@@ -22,7 +22,7 @@ from .gradients import _frames, vertex_gradient_values
 from .robust import intrinsic_mollification, robust_laplacian
 from .spectral import pattern_eigs
 
-_CACHE_VERSION = "torchcotan-operators-6"
+_CACHE_VERSION = "torchcotan-operators-7"
 SMALL_MESH = 50_000  # simplices below which compute_operators runs torch on one thread
 
 
@@ -133,7 +133,7 @@ def compute_operators(
         key = _cache_key(verts, simplices, k, kind, gradients, robust)
         path = Path(cache_dir) / f"{key}.pt"
         if path.is_file():
-            ops = _read_cached(path, verts, simplices)
+            ops = _read_cached(path, key)
             if ops is not None:
                 return ops.to(device=verts.device)
     mass_values = None
@@ -181,7 +181,7 @@ def compute_operators(
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".pt")
         os.close(fd)
         try:
-            torch.save(ops.to(device="cpu").state(), tmp)
+            torch.save({**ops.to(device="cpu").state(), "cache_key": key}, tmp)
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):
@@ -189,22 +189,20 @@ def compute_operators(
     return ops
 
 
-def _read_cached(path: Path, verts: Tensor, simplices: Tensor) -> Operators | None:
+def _read_cached(path: Path, key: str) -> Operators | None:
     """The operators stored at path, or None (with a warning) when the file is damaged or does
-    not belong to this mesh; the caller then recomputes them and overwrites the file."""
+    not hold this key's operators (the key is saved beside them); the caller then recomputes
+    them and overwrites the file."""
     try:
-        ops = Operators.from_state(torch.load(path, weights_only=True))
+        state = torch.load(path, weights_only=True)
+        stored_key = state.get("cache_key") if isinstance(state, dict) else None
+        ops = Operators.from_state(state)
     except Exception as err:  # torch.load raises many kinds on a damaged file
-        why = f"it is damaged ({type(err).__name__})"
+        why = f"it is damaged ({type(err).__name__}: {str(err)[:200]})"
     else:
-        stored = ops.simplices
-        if (
-            ops.num_verts == verts.shape[0]
-            and stored is not None
-            and torch.equal(stored, simplices.detach().cpu().to(torch.int64))
-        ):
+        if stored_key == key:
             return ops
-        why = "it holds the operators of another mesh"
+        why = "it holds the operators of another mesh or other parameters"
     warnings.warn(
         f"cannot use the operator cache file {str(path)!r}: {why}; recomputing and overwriting it",
         RuntimeWarning,
