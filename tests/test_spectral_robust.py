@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch
 import trimesh
 from conftest import load
@@ -117,3 +118,44 @@ def test_isolated_vertices_numbered_first_do_not_hide_the_null_space() -> None:
     faces = torch.from_numpy(s.faces.astype(np.int64)) + 20
     ops = tc.compute_operators(verts, faces, k=16, robust=True)
     assert float(ops.evals[0]) == 0.0 and float(ops.evals[1]) > 1.0
+
+
+@pytest.mark.parametrize("height", [1e-8, 1e-10, 1e-12])
+def test_dense_solve_of_a_needle_mesh_keeps_the_small_eigenvalues(height: float) -> None:
+    """A unit square and one needle triangle on its diagonal: LAPACK's generalized eigh (the
+    dense path's first choice at this size) lost every small eigenvalue in the needle's
+    rounding ([-2.8e8] * 3 at height 1e-12, [1.2, 1.2, 5.8] at 1e-8 with a passing residual).
+    The reference: the same float64 pencil's eigenvalues in 60-digit arithmetic."""
+    mpmath = pytest.importorskip("mpmath")
+    verts = torch.tensor(
+        [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, height]], dtype=torch.float64
+    )
+    faces = torch.tensor([[0, 1, 2], [0, 2, 3], [0, 2, 4]])
+    pairs = _check(verts, faces, k=3)
+    assert pairs.info is not None and pairs.info.method == "dense"
+    L = tc.cotan_laplacian(verts, faces).to_dense().numpy()
+    m = tc.mass_matrix(verts, faces).to_dense().numpy().diagonal()
+    with mpmath.workdps(60):
+        root = [1 / mpmath.sqrt(mpmath.mpf(float(x))) for x in m]
+        A = mpmath.matrix(5, 5)
+        for i in range(5):
+            for j in range(5):
+                A[i, j] = mpmath.mpf(float(L[i, j])) * root[i] * root[j]
+        exact = sorted(float(x) for x in mpmath.eigsy(A, eigvals_only=True))[:3]
+    # a backward-stable solve is as good as L's own rounding, eps max |L_ij| (5e11 at 1e-12)
+    atol = 10 * np.finfo(float).eps * float(np.abs(L).max())
+    assert abs(float(pairs.evals[0])) <= atol
+    np.testing.assert_allclose(pairs.evals[1:].numpy(), exact[1:], rtol=1e-8, atol=atol)
+
+
+def test_dense_solve_keeps_lapacks_path_on_ordinary_meshes() -> None:
+    sphere = trimesh.creation.icosphere(2)  # 162 vertices: the dense path
+    verts = torch.tensor(sphere.vertices) * torch.tensor([1.0, 2.0, 0.5], dtype=torch.float64)
+    faces = torch.tensor(sphere.faces)
+    pairs = _check(verts, faces, k=12)
+    assert pairs.info is not None and pairs.info.method == "dense"
+    assert pairs.info.shift == 0.0 and pairs.info.notes == ()  # no shift-invert needed
+    L = tc.cotan_laplacian(verts, faces).to_dense().numpy()
+    M = tc.mass_matrix(verts, faces).to_dense().numpy()
+    want = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
+    np.testing.assert_allclose(pairs.evals[1:].numpy(), want[1:], rtol=1e-10)

@@ -81,6 +81,9 @@ BLOCK_MAX_SOLVES: int | None = None  # the block solver's budget (None: its defa
 
 SHIFTS = (1e-8, 1e-6, 1e-4)  # -sigma relative to the median L_ii / M_ii, tried in turn
 DENSE_FALLBACK_LIMIT = 8000  # the last resort where no shifted matrix factors
+# the spread of L_ii / M_ii (largest over median) beyond which the dense solve shift-inverts:
+# LAPACK's reduction by M rounds eigenvalues by about eps times the largest ratio
+DENSE_SPREAD = 1e4
 TOLERANCE = 1e-8  # the residual and M-orthonormality every result is checked against
 
 
@@ -177,7 +180,7 @@ def _generalized_eigsh(
     n = L.shape[0]
     notes: list[str] = []
     if choose_method(n, k) == "dense":
-        return _dense(L, M, k, notes)
+        return _first_dense(L, M, k, notes)
     first = choose_method(n, k, L.nnz / max(n, 1), null.shape[1])
     ratio = L.diagonal() / M.diagonal()
     median = float(np.median(ratio)) if n else 1.0
@@ -215,6 +218,63 @@ def _generalized_eigsh(
             L, M, k, notes, ratio, median, "no shifted matrix L - sigma M factored"
         )
     raise _needles(ratio, median, "no shifted matrix L - sigma M could be factored")
+
+
+def _first_dense(
+    L: Any, M: Any, k: int, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+    """The dense solve of a small pencil (or k close to n). LAPACK's generalized eigh reduces by
+    M's Cholesky factor, whose rounding (eps max_i L_ii / M_ii) is absolute: where needles make
+    some L_ii / M_ii 1e16 times the median, every small eigenvalue is lost in it (a square with
+    one needle: [-2.8e8, -2.8e8, -2.8e8] for [0, 3, 6], with a residual that can pass the
+    check). Where the ratios spread beyond ``DENSE_SPREAD`` (or the plain solve fails its check)
+    the dense solve is a shift-invert one instead (``_dense_shift_invert``), exact there."""
+    ratio = L.diagonal() / np.maximum(M.diagonal(), np.finfo(float).tiny)
+    positive = ratio[ratio > 0]
+    median = float(np.median(positive)) if positive.size else 1.0
+    spread = float(ratio.max()) / median if positive.size else 1.0
+    if spread <= DENSE_SPREAD:
+        evals, evecs, info = _dense(L, M, k, notes)
+        if info.residual <= TOLERANCE and info.orthogonality <= TOLERANCE:
+            return evals, evecs, info
+        notes.append(f"dense: residual {info.residual:.2g}: dense shift-invert")
+    else:
+        notes.append(f"L_ii / M_ii up to {spread:.2g} times the median: dense shift-invert")
+    for rel in SHIFTS:
+        sigma = -rel * median
+        got = _dense_shift_invert(L, M, k, sigma)
+        if got is None:
+            notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
+            continue
+        evals, evecs = got
+        res, orth = quality(L, M, evals, evecs)
+        if res <= TOLERANCE and orth <= TOLERANCE:
+            return evals, evecs, SolveInfo("dense", sigma, res, orth, tuple(notes))
+        notes.append(f"dense shift-invert at sigma = {sigma:.3g}: residual {res:.2g}")
+    raise _needles(ratio, median, "the dense solve fails at every shift")
+
+
+def _dense_shift_invert(
+    L: Any, M: Any, k: int, sigma: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The k smallest pairs from the largest of ``T = R^{-T} M R^{-1}``, ``L - sigma M = R^T R``
+    (dense Cholesky): T's eigenvalues are ``1 / (lambda - sigma)``, with rounding relative to
+    the largest, so the small lambdas are accurate whatever the spread of L_ii / M_ii; phi =
+    R^{-1} y / sqrt(mu) is M-orthonormal. None where ``L - sigma M`` does not factor."""
+    Md = M.toarray()
+    try:
+        R = scipy.linalg.cholesky(L.toarray() - sigma * Md, lower=False)
+    except np.linalg.LinAlgError:
+        return None
+    n = Md.shape[0]
+    W = scipy.linalg.solve_triangular(R, Md, trans="T")  # R^{-T} M
+    T = scipy.linalg.solve_triangular(R, W.T, trans="T").T  # R^{-T} M R^{-1}
+    mu, Y = scipy.linalg.eigh(0.5 * (T + T.T), subset_by_index=(n - k, n - 1))
+    mu, Y = mu[::-1], Y[:, ::-1]
+    if not bool((mu > 0).all()):
+        return None
+    evecs = scipy.linalg.solve_triangular(R, Y) / np.sqrt(mu)[None, :]
+    return sigma + 1.0 / mu, np.ascontiguousarray(evecs)
 
 
 def _checked_dense(
