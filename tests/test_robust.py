@@ -14,6 +14,7 @@ from torchcotan.functional.robust import (
     intrinsic_mollification,
     operators_of,
     robust_laplacian,
+    robust_triangulation,
     tufted_cover,
 )
 
@@ -172,6 +173,35 @@ def test_intrinsic_delaunay_makes_every_weight_nonnegative() -> None:
         )
 
 
+def test_intrinsic_delaunay_of_inconsistently_wound_faces() -> None:
+    """Before, the flips walked halfedges whose twins ran the same way: a vertex vanished from
+    two triangles, and on spot with every third face reversed weights stayed negative."""
+    verts, faces = load("spot.obj")
+    mixed = faces.clone()
+    mixed[::3] = mixed[::3][:, [0, 2, 1]]
+    good = intrinsic_delaunay(verts, faces)
+    tri = intrinsic_delaunay(verts, mixed)
+    w, mass, _ = operators_of(tri)
+    assert float(w.min()) >= -1e-6
+    torch.testing.assert_close(mass, operators_of(good)[1])
+    want = tc.cotan_laplacian_intrinsic(good.sq_lengths, good.faces).to_dense()
+    got = tc.cotan_laplacian_intrinsic(tri.sq_lengths, tri.faces).to_dense()
+    torch.testing.assert_close(got, want)  # the Delaunay L is unique
+    sq = tc.squared_edge_lengths(verts, mixed)  # from lengths alone, batched: the same
+    again = intrinsic_delaunay(torch.stack([sq, sq]), mixed, lengths=True)
+    for b in range(2):
+        Lb = tc.cotan_laplacian_intrinsic(again.sq_lengths[b], again.faces).to_dense()
+        torch.testing.assert_close(Lb, want)
+    two = torch.tensor([[-1.0, 0, 0], [1, 0, 0], [0, 0.3, 0], [0, -0.3, 0]])
+    flipped = intrinsic_delaunay(two, torch.tensor([[0, 1, 2], [0, 1, 3]])).faces
+    assert set(flipped.reshape(-1).tolist()) == {0, 1, 2, 3}
+    assert all(len(set(f)) == 3 for f in flipped.tolist())
+    from test_topology import _moebius
+
+    with pytest.raises(ValueError, match=r"non-orientable surface .* robust_laplacian"):
+        intrinsic_delaunay(*_moebius())
+
+
 def test_tufted_cover_is_closed_and_manifold() -> None:
     verts, faces = _corrupt("fins", *load("bunny.off"))
     cover, lengths, twin, eid = tufted_cover(verts, faces)
@@ -213,8 +243,28 @@ def test_mollification_rules() -> None:
     assert torch.autograd.gradcheck(
         lambda s: intrinsic_mollification(s, tets[:20], 1e-2), (v,), eps=1e-9, atol=1e-5
     )
-    with pytest.raises(ValueError, match=r"factor must be a float >= 0"):
-        intrinsic_mollification(tsq, tets, -1.0)
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match=r"factor must be a finite float >= 0"):
+            intrinsic_mollification(tsq, tets, bad)
+
+
+def test_flip_tolerance_and_mollification_factor_are_checked() -> None:
+    """eps = -1 made 13000 flips that changed spot's area, NaN none; an infinite
+    mollification made L the identity; a curve's positions were said to have too few rows."""
+    verts, faces = load("spot.obj")
+    for bad in (-1.0, float("nan"), float("-inf")):
+        with pytest.raises(ValueError, match=r"eps \(the flip tolerance .* finite float >= 0"):
+            intrinsic_delaunay(verts, faces, eps=bad)
+        with pytest.raises(ValueError, match=r"eps \(the flip tolerance"):
+            robust_triangulation(verts, faces, eps=bad)
+    with pytest.raises(TypeError, match=r"eps \(the flip tolerance .* must be a float, got '0.1'"):
+        intrinsic_delaunay(verts, faces, eps="0.1")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"factor must be a finite float >= 0"):
+        tc.robust_laplacian(verts, faces, mollify_factor=float("inf"))
+    with pytest.raises(ValueError, match=r"need m >= 2 coordinates, got shape \(\d+, 1\)"):
+        tc.robust_laplacian(verts[:, :1], faces)
+    tri = intrinsic_delaunay(verts, faces, eps=0)  # an int is a float here
+    assert tri.flips > 0
 
 
 def test_ambiguous_inputs_need_a_word() -> None:

@@ -9,6 +9,7 @@ flip. See docs/MATH.md.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -18,6 +19,7 @@ from torch import Tensor
 from .._checks import as_real, check_simplices, check_sq_lengths
 from ..kernels.edges import squared_edge_lengths_unchecked
 from ..simplex_mesh import SimplexMesh
+from ..topology import orient
 from . import _intrinsic_numba as nbi
 
 DELAUNAY_EPS = 1e-6  # an edge is flipped when its cotan weight is below -DELAUNAY_EPS
@@ -56,8 +58,8 @@ def intrinsic_mollification(
     """
     mesh = simplices if isinstance(simplices, SimplexMesh) else SimplexMesh(simplices)
     value = as_real(factor)
-    if value is None or not value >= 0:
-        raise ValueError(f"factor must be a float >= 0, got {factor!r}")
+    if value is None or not (value >= 0 and math.isfinite(value)):
+        raise ValueError(f"factor must be a finite float >= 0, got {factor!r}")
     factor = value
     sq, batched = check_sq_lengths(sq_lengths, mesh.num_simplices, mesh.n)
     if sq.shape[1] == 0 or factor == 0:
@@ -184,6 +186,11 @@ def _lengths_of(
     if lengths:
         sq, batched = check_sq_lengths(x, F, 2)
         return sq, None, batched
+    if x.ndim in (2, 3) and x.shape[-2] >= needed and x.shape[-1] < 2:
+        raise ValueError(
+            f"positions of triangles need m >= 2 coordinates, got shape {tuple(x.shape)} "
+            f"(m = {x.shape[-1]})"
+        )
     if not fits_pos:
         raise ValueError(
             f"expected positions (V, m) with V > {needed - 1} (the faces' largest index) or "
@@ -265,7 +272,10 @@ def intrinsic_delaunay(
     Args:
         sq_lengths_or_verts: positions (V, m) or squared lengths (F, 3) / (B, F, 3) per face in
             ``simplex_edge_order(2)`` (one length per edge: the faces sharing an edge agree).
-        faces: (F, 3) with every edge in at most two faces (``tufted_cover`` for others).
+        faces: (F, 3) with every edge in at most two faces (``tufted_cover`` for others), of
+            an orientable surface: inconsistently wound faces are reversed first (in each
+            component, those against the winding most of its faces have), so the result's
+            faces are consistently wound.
         eps: the flip tolerance on the cotan weight.
         lengths: whether the first argument holds squared lengths (only needed when its shape
             fits both readings).
@@ -276,6 +286,7 @@ def intrinsic_delaunay(
     faces = check_simplices(faces)
     if faces.shape[1] != 3:
         raise ValueError(f"faces must have shape (F, 3), got {tuple(faces.shape)}")
+    eps = _check_flip_eps(eps)
     sq, pos, batched = _lengths_of(sq_lengths_or_verts, faces, lengths)
     V = pos.shape[1] if pos is not None else (int(faces.max()) + 1 if faces.numel() else 0)
     edge_of, _, _, _ = _edge_table(faces, V)
@@ -285,6 +296,10 @@ def intrinsic_delaunay(
             f"faces have {int((counts > 2).sum())} edges in more than two faces (non-manifold): "
             "use tufted_cover (or robust_laplacian) for such meshes"
         )
+    wound, sq = _consistently_wound(faces, sq)
+    if wound is not faces:  # the halfedges of reversed faces run the other way
+        faces = wound
+        edge_of, _, _, _ = _edge_table(faces, V)
     H = 3 * faces.shape[0]
     order = np.argsort(edge_of, kind="stable")
     twin = np.full(H, -1, dtype=np.int64)
@@ -465,6 +480,38 @@ def _flipped_length(l01: Tensor, l12: Tensor, l23: Tensor, l30: Tensor, l02: Ten
     return _safe_sqrt(x1 * x1 + y1 * y1)
 
 
+def _check_flip_eps(eps: object) -> float:
+    value = as_real(eps)
+    if value is None:
+        raise TypeError(f"eps (the flip tolerance on cotan weights) must be a float, got {eps!r}")
+    if not (value >= 0 and math.isfinite(value)):
+        raise ValueError(
+            f"eps (the flip tolerance on cotan weights) must be a finite float >= 0, got {eps!r}"
+        )
+    return float(value)
+
+
+def _consistently_wound(faces: Tensor, sq: Tensor) -> tuple[Tensor, Tensor]:
+    """Faces (F, 3) reversed where their component's orientation needs it (``topology.orient``,
+    keeping the winding most of each component has) and their squared lengths (B, F, 3)
+    permuted to match: the flips walk halfedges, whose twins must run the other way. A
+    non-orientable component (a Moebius strip) has no such winding: refused."""
+    orientation = orient(faces)
+    if bool(orientation.conflicts.any()):
+        raise ValueError(
+            f"faces form a non-orientable surface ({int(orientation.conflicts.sum())} edges where "
+            "no winding agrees, as on a Moebius strip): intrinsic_delaunay needs an orientable "
+            "one; robust_laplacian (its tufted cover) takes any"
+        )
+    flips = orientation.flips.to(faces.device)
+    if not bool(flips.any()):
+        return faces, sq
+    # [a, b, c] -> [a, c, b]: edges (01, 02, 12) become (02, 01, 12)
+    faces = torch.where(flips[:, None], faces[:, [0, 2, 1]], faces)
+    sq = torch.where(flips.to(sq.device)[:, None], sq[..., [1, 0, 2]], sq)
+    return faces, sq
+
+
 def robust_triangulation(
     verts: Tensor, faces: Tensor, mollify_factor: float = 1e-5, eps: float = DELAUNAY_EPS
 ) -> IntrinsicTriangulation:
@@ -475,6 +522,7 @@ def robust_triangulation(
         raise ValueError(
             f"robust operators are for triangle meshes, got faces {tuple(faces.shape)}"
         )
+    eps = _check_flip_eps(eps)
     sq, pos, batched = _lengths_of(verts, faces, lengths=False)
     mesh = SimplexMesh(faces, verts.shape[-2])
     sq = intrinsic_mollification(sq, mesh, mollify_factor)
