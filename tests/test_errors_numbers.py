@@ -83,6 +83,28 @@ def test_operators_convert_to_floating_dtypes_only(ops_with_unused_vertex: tc.Op
     assert ops_with_unused_vertex.to("cpu").mass.device.type == "cpu"
 
 
+def test_wave_kernel_bands_of_extreme_widths_have_their_limits(
+    tris: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    """sigma = 1e-200 gave NaN (0 / 0 in the band), 1e200 an OverflowError (width ** 2): the
+    limits are the nearest eigenvalue's phi^2 and the mean of phi^2 over the eigenvalues."""
+    verts, faces = tris
+    evals, evecs = tc.laplacian_eigs(verts, faces, 6)
+    pos = evals > 0
+    energies = torch.tensor([-1.0, 1.5, 2.2, 9.0], dtype=evals.dtype)
+    nearest = (energies[None, :] - evals[pos].log()[:, None]).abs().argmin(0)
+    phi2 = evecs[:, pos] ** 2
+    for sigma in (1e-200, 1e-30):
+        got = tc.wave_kernel_signature(evals, evecs, energies, sigma=sigma)
+        torch.testing.assert_close(got, phi2[:, nearest])
+    for sigma in (1e200, 1e30):
+        got = tc.wave_kernel_signature(evals, evecs, energies, sigma=sigma)
+        torch.testing.assert_close(got, phi2.mean(1, keepdim=True).expand(-1, 4))
+    far = torch.tensor([1e200, -1e200], dtype=evals.dtype)  # default width 7e200
+    got = tc.wave_kernel_signature(evals, evecs, far)
+    torch.testing.assert_close(got, phi2.mean(1, keepdim=True).expand(-1, 2))
+
+
 def test_eigen_gap_and_signature_numbers(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
     verts, faces = tris
     for gap in (-1.0, NAN, INF):

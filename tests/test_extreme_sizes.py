@@ -110,3 +110,15 @@ def test_squared_lengths_out_of_range_are_refused() -> None:
     torch.testing.assert_close(vol / 1e-270, mesh.simplex_volumes(verts), rtol=1e-12, atol=0)
     with pytest.raises(ValueError, match=r"non-negative .* got values down to -2"):
         mesh.simplex_volumes_intrinsic(sq - 3.0)
+
+
+@pytest.mark.parametrize(("n", "scale"), [(2, 1e15), (3, 1e12), (2, 1e-12)])
+def test_implicit_smoothing_of_float32_meshes_far_from_unit_size(n: int, scale: float) -> None:
+    """(M + t L) x_new = M x: M x overflowed float32 at 1e15 (masses 1e30 times coordinates
+    1e15: "B must be finite") though x_new is representable."""
+    verts, simplices = kuhn_mesh(n, k=3, jitter=0.1)
+    want = tc.laplacian_smoothing(verts, simplices, method="implicit", iterations=2)
+    got = tc.laplacian_smoothing(
+        (verts * scale).float(), simplices, method="implicit", iterations=2
+    )
+    torch.testing.assert_close(got.double() / scale, want, rtol=0, atol=1e-5)

@@ -176,8 +176,13 @@ def wave_kernel_signature(
             + ("" if sigma is not None else " (from a single energy: give sigma)")
         )
     # the band's exponent less its largest value per energy: the ratio is unchanged, and a band
-    # far from every eigenvalue does not underflow to 0 / 0
-    z = -((e[None, :] - log_ev[:, None]) ** 2) / (2 * width**2)  # (k, E)
-    g = torch.exp(z - z.detach().max(0, keepdim=True).values)
+    # far from every eigenvalue does not underflow to 0 / 0. As a product of the distances'
+    # difference and sum, each over the width, it neither overflows for a width of 1e200 nor
+    # gives inf - inf for one of 1e-200 (the band then picks the nearest eigenvalue; the sum's
+    # factor is kept finite there, where the difference's is 0)
+    u = (e[None, :] - log_ev[:, None]).abs()  # (k, E)
+    nearest = u.detach().min(0, keepdim=True).values
+    total = ((u + nearest) / width).clamp(max=torch.finfo(u.dtype).max)
+    g = torch.exp(-0.5 * ((u - nearest) / width) * total)
     wks = (phi2 @ g) / g.sum(0, keepdim=True)
     return wks if mass is None else wks * _total_mass(mass, evecs)

@@ -188,6 +188,12 @@ def _implicit_step(
     mesh: SimplexMesh, L: Tensor, M: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
 ) -> Tensor:
     pattern = mesh.pattern
+    # both sides scaled by a power of two near 1 / max M (exact): M x overflows float32 for a
+    # mesh spanning 1e15 (masses of 1e30 times coordinates of 1e15) though x_new does not
+    top = float(M.detach().max()) if M.numel() else 0.0
+    if top > 0 and math.isfinite(top):
+        scale = 2.0 ** -math.floor(math.log2(top))
+        L, M = L * scale, M * scale
     isolated = (M <= 0) & (pattern.diagonal(L) == 0)  # no simplex: the row of M + t L is zero
     values = pattern.add_diagonal(t * L, M + isolated.to(M.dtype))
     rhs = torch.where(isolated[:, None], x, M[:, None] * x)
