@@ -201,3 +201,33 @@ def test_settings_refused_when_built_and_coercions_refused(
     assert packed.verts.shape == (2 * verts.shape[0], 3)
     block = tc.nn.DiffusionNetBlock(np.int64(6), mlp_hidden_dims=[np.int64(5)])
     assert block.mlp_hidden_dims == (5,) and block.C_width == 6
+
+
+def test_fields_batched_over_one_mesh_and_split_and_solve_inputs(
+    tri3: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    """X (B, V, C) over unbatched verts was refused ("batch size 3 but verts has batch size
+    1") though the docstrings take it; split of a 0-d tensor raised IndexError, of a numpy
+    array AttributeError; an integer B was said to be "Tensor"."""
+    verts, faces = tri3
+    g = torch.Generator().manual_seed(0)
+    X = torch.randn(3, verts.shape[0], 2, generator=g, dtype=verts.dtype)
+    Y = tc.apply_laplacian(verts, faces, X)
+    E = tc.dirichlet_energy(verts, faces, X)
+    G = tc.simplex_gradients(verts, faces, X)
+    assert Y.shape == X.shape and E.shape == (3,) and G.shape[0] == 3
+    for b in range(3):
+        torch.testing.assert_close(Y[b], tc.apply_laplacian(verts, faces, X[b]))
+        torch.testing.assert_close(E[b], tc.dirichlet_energy(verts, faces, X[b]))
+        torch.testing.assert_close(G[b], tc.simplex_gradients(verts, faces, X[b]))
+    two = torch.stack([verts, 2 * verts])
+    with pytest.raises(ValueError, match=r"X has batch size 3 but verts has batch size 2"):
+        tc.apply_laplacian(two, faces, X)
+    packed = tc.pack([(verts, faces), (verts, faces)])
+    with pytest.raises(ValueError, match=r"X must have \d+ rows .* got \(\)"):
+        packed.split(torch.tensor(1.0))
+    with pytest.raises(TypeError, match=r"X must be a torch.Tensor, got ndarray"):
+        packed.split(np.zeros(2 * verts.shape[0]))  # type: ignore[arg-type]
+    ints = torch.ones(verts.shape[0], dtype=torch.long)
+    with pytest.raises(TypeError, match=r"B must be a floating point tensor .* got a torch.int64"):
+        tc.solve_shifted(verts, faces, ints, 0.5)

@@ -147,9 +147,9 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
 
 
 # Volumes and weights are computed in float64 whatever the input: squared edge lengths and
-# volumes must stay between 2^-1002 and 2^1000, and the largest volume a mesh can have 2^20 above the output
-# dtype's smallest normal number (a quarter of its exponent range where that is less: 2^7.5 for
-# float16).
+# volumes must stay between 2^-1002 and 2^1000, and the largest volume a mesh can have 2^20
+# above the output dtype's smallest normal number (a quarter of its exponent range where that
+# is less: 2^7.5 for float16).
 _LOG2_KERNEL_MAX = 1000.0
 _LOG2_KERNEL_MIN = -1002.0  # float64's smallest normal number is 2^-1022
 _LOG2_MARGIN = 20.0
@@ -225,9 +225,10 @@ def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> t
         raise ValueError(
             f"{name} must have shape ({num_verts}, C) or (B, {num_verts}, C), got {tuple(X.shape)}"
         )
-    if X.ndim == 3 and batch is not None and X.shape[0] not in (1, batch):
+    if X.ndim == 3 and batch is not None and batch != 1 and X.shape[0] not in (1, batch):
         raise ValueError(
-            f"{name} has batch size {X.shape[0]} but verts has batch size {batch}: they must match"
+            f"{name} has batch size {X.shape[0]} but verts has batch size {batch}: they must "
+            "match (or either be 1)"
         )
     check_finite(X, name)
     return (X if X.ndim == 3 else X.unsqueeze(0)), X.ndim == 3

@@ -44,7 +44,9 @@ class PackedMeshes:
 
     def split(self, X: Tensor) -> list[Tensor]:
         """Split a packed per-vertex field (sum V_i, ...) back into one tensor per mesh."""
-        if X.shape[0] != self.verts.shape[0]:
+        if not isinstance(X, Tensor):
+            raise TypeError(f"X must be a torch.Tensor, got {type(X).__name__}")
+        if X.ndim == 0 or X.shape[0] != self.verts.shape[0]:
             raise ValueError(
                 f"X must have {self.verts.shape[0]} rows (one per packed vertex), got {tuple(X.shape)}"
             )

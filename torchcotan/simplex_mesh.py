@@ -281,6 +281,10 @@ class SimplexMesh:
         Xb, x_batched = check_field(X, self.num_verts, w.shape[0])
         if Xb.device != w.device:
             raise ValueError(f"X is on {Xb.device} but verts are on {w.device}")
+        if w.shape[0] == 1 and Xb.shape[0] > 1:  # one mesh, B fields: one (V, B C) field
+            B, V, C = Xb.shape
+            Y = self.pattern.laplacian_matmul(w, Xb.permute(1, 0, 2).reshape(1, V, B * C))
+            return Y[0].reshape(V, B, C).permute(1, 0, 2)
         Y = self.pattern.laplacian_matmul(w, Xb)
         return Y if (batched or x_batched) else Y[0]
 

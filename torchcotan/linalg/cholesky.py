@@ -207,7 +207,8 @@ def spd_solve(
         X with the shape, dtype and device of B.
     """
     if not isinstance(B, Tensor) or not B.is_floating_point():
-        raise TypeError(f"B must be a floating tensor, got {type(B).__name__}")
+        got = f"a {B.dtype} tensor" if isinstance(B, Tensor) else type(B).__name__
+        raise TypeError(f"B must be a floating point tensor (float32 or float64), got {got}")
     V = pattern.num_verts
     if B.ndim not in (1, 2) or B.shape[0] != V:
         raise ValueError(f"B must have shape ({V},) or ({V}, C), got {tuple(B.shape)}")
