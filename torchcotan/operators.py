@@ -219,7 +219,7 @@ def _check_operators(ops: Operators) -> None:
                 f"{ops.simplices.dtype} of shape {tuple(ops.simplices.shape)}"
             )
         if ops.simplices.numel():
-            lo, hi = (int(t) for t in torch.aminmax(ops.simplices))
+            lo, hi = torch.stack([ops.simplices.min(), ops.simplices.max()]).tolist()
             if lo < 0 or hi >= V:
                 raise ValueError(
                     f"Operators.simplices must index the {V} vertices, got indices in [{lo}, {hi}]"
