@@ -103,6 +103,8 @@ def test_wave_kernel_bands_of_extreme_widths_have_their_limits(
     far = torch.tensor([1e200, -1e200], dtype=evals.dtype)  # default width 7e200
     got = tc.wave_kernel_signature(evals, evecs, far)
     torch.testing.assert_close(got, phi2.mean(1, keepdim=True).expand(-1, 2))
+    narrow = tc.wave_kernel_signature(evals.float(), evecs.float(), energies, sigma=1e-200)
+    torch.testing.assert_close(narrow, phi2[:, nearest].float())  # 1e-200 is 0 in float32
 
 
 def test_eigen_gap_and_signature_numbers(tris: tuple[torch.Tensor, torch.Tensor]) -> None:
@@ -197,11 +199,11 @@ def test_float32_operators_that_overflow_are_said(tris: tuple[torch.Tensor, torc
     big = torch.cat([verts, torch.zeros(verts.shape[0], 1, dtype=verts.dtype)], 1) * 1e20
     with pytest.raises(ValueError, match=r"operators of this mesh overflow torch\.float32"):
         tc.compute_operators(big.float(), faces, k=4)
-    tiny = big * 1e-40  # eigenvalues would overflow, but its masses underflow first
-    with pytest.raises(ValueError, match=r"verts span 1e-20: .*float32's smallest normal"):
+    tiny = big * 1e-40
+    with pytest.raises(ValueError, match=r"overflow torch\.float32 .*rescale the mesh"):
         tc.compute_operators(tiny.float(), faces, k=4)
     tets, cells = kuhn_mesh(3, k=2)
-    with pytest.raises(ValueError, match=r"verts span 1e-15: .* underflow to zero"):
+    with pytest.raises(ValueError, match=r"operators of this mesh underflow torch\.float32"):
         tc.compute_operators((tets * 1e-15).float(), cells, k=4)  # masses of 1e-46
     ops = tc.compute_operators(big, faces, k=4)  # float64 holds them
     assert bool(torch.isfinite(ops.mass).all()) and bool(torch.isfinite(ops.evals).all())

@@ -22,27 +22,54 @@ CALLS: dict[str, Call] = {
 }
 
 
-@pytest.mark.parametrize("name", list(CALLS))
+VOLUMES = ("simplex_volumes", "mass_matrix", "compute_operators")
+
+
 @pytest.mark.parametrize(
     ("n", "dtype", "scale"),
     [
-        (2, torch.float32, 1e-18),  # areas of 1e-37 and less, at float32's smallest normal
-        (3, torch.float32, 1e-12),  # volumes of 1e-37
-        (2, torch.float64, 1e-160),  # float64 areas of 1e-320: subnormal
-        (2, torch.float16, 1e-2),  # float16 areas of 1e-5, below its smallest normal 6e-5
-        (1, torch.float64, 1e-160),  # lengths of 1e-160 fit, their squares do not
+        (2, torch.float32, 1e-20),  # areas of 1e-41 and less: float32 subnormals
+        (2, torch.float32, 1e-25),  # areas of 1e-51: zero in float32
+        (3, torch.float32, 1e-14),  # volumes of 1e-43
+        (2, torch.float16, 1e-3),  # float16 areas of 1e-7, below its smallest normal 6e-5
     ],
 )
-def test_meshes_too_small_for_their_dtype_are_refused(
-    name: str, n: int, dtype: torch.dtype, scale: float
+def test_volumes_too_small_for_their_dtype_are_refused_weights_are_not(
+    n: int, dtype: torch.dtype, scale: float
 ) -> None:
+    """Masses and volumes that all underflow were zeros; the weights, computed in float64 and
+    scaling as s^(n - 2), are kept (a float32 surface spanning 1e-30 has exact weights)."""
     verts, simplices = kuhn_mesh(n, k=3, jitter=0.1)
     small = (verts * scale).to(dtype)
-    refused = (
-        r"verts span .*(smallest normal number|underflow the float64).* scale the coordinates up"
+    # compute_operators computes in float64 and says so when it rounds to the dtype
+    refused = r"largest simplex volume .* smallest normal number|operators of this mesh \w+flow"
+    for name in VOLUMES:
+        with pytest.raises(ValueError, match=refused):
+            CALLS[name](small, simplices)
+    _, want = tc.cotan_weights(verts, simplices)
+    _, got = tc.cotan_weights(small, simplices)
+    rtol = 1e-2 if dtype == torch.float16 else 1e-5
+    torch.testing.assert_close(
+        got.double() / scale ** (n - 2), want, rtol=rtol, atol=rtol * float(want.abs().max())
     )
-    with pytest.raises(ValueError, match=refused):
-        CALLS[name](small, simplices)
+    assert tc.cotan_laplacian(small, simplices).dtype == dtype
+
+
+@pytest.mark.parametrize("name", list(CALLS))
+@pytest.mark.parametrize(("n", "scale"), [(2, 1e-160), (3, 1e-110), (1, 1e-160)])
+def test_meshes_too_small_for_float64_are_refused(name: str, n: int, scale: float) -> None:
+    """float64 areas of 1e-320 (subnormal) gave NaN weights; curves' lengths of 1e-160 fit but
+    their squares do not."""
+    verts, simplices = kuhn_mesh(n, k=3, jitter=0.1)
+    with pytest.raises(ValueError, match=r"verts span .* underflow the float64 .* scale the"):
+        CALLS[name](verts * scale, simplices)
+
+
+def test_degenerate_meshes_of_any_size_are_not_refused() -> None:
+    verts, faces = kuhn_mesh(2, k=3)
+    flat = torch.cat([verts[:, :1], torch.zeros_like(verts)], 1).float() * 1e-3  # collinear
+    assert float(tc.simplex_volumes(flat, faces).abs().max()) == 0.0
+    assert float(tc.mass_matrix(flat, faces).values().abs().max()) == 0.0
 
 
 @pytest.mark.parametrize("name", ["simplex_volumes", "mass_matrix", "cotan_laplacian"])
@@ -56,9 +83,7 @@ def test_volumes_that_pass_float32s_range_are_refused() -> None:
     verts, faces = kuhn_mesh(2, k=3, jitter=0.1)
     big = (verts * 1e20).float()  # areas of 5e38: Inf in float32, finite in float64
     for name in ("simplex_volumes", "mass_matrix"):
-        with pytest.raises(
-            ValueError, match=r"simplex volumes must be finite.* too large for torch.float32"
-        ):
+        with pytest.raises(ValueError, match=r"volumes past torch.float32's largest number"):
             CALLS[name](big, faces)
     with pytest.raises(ValueError, match=r"operators of this mesh overflow torch.float32"):
         CALLS["compute_operators"](big, faces)  # computed in float64, refused when rounded
@@ -101,7 +126,7 @@ def test_squared_lengths_out_of_range_are_refused() -> None:
     verts, tets = kuhn_mesh(3, k=2, jitter=0.1)
     mesh = tc.SimplexMesh(tets)
     sq = mesh.squared_edge_lengths(verts)
-    for bad, what in ((sq * 1e-210, "smallest normal"), (sq * 1e210, "overflow the float64")):
+    for bad, what in ((sq * 1e-210, "underflow the float64"), (sq * 1e210, "overflow the float64")):
         with pytest.raises(ValueError, match=rf"longest edge of sq_lengths .* {what}"):
             mesh.simplex_volumes_intrinsic(bad)
         with pytest.raises(ValueError, match=rf"longest edge of sq_lengths .* {what}"):

@@ -159,3 +159,32 @@ def test_dense_solve_keeps_lapacks_path_on_ordinary_meshes() -> None:
     M = tc.mass_matrix(verts, faces).to_dense().numpy()
     want = scipy.linalg.eigh(L, M, eigvals_only=True, subset_by_index=(0, 11))
     np.testing.assert_allclose(pairs.evals[1:].numpy(), want[1:], rtol=1e-10)
+
+
+def _grid_with_a_squashed_row(n: int, height: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """An n x n grid of the unit square whose vertex (1, 1) sits ``height`` above row 0."""
+    xs = torch.linspace(0, 1, n, dtype=torch.float64)
+    Y, X = torch.meshgrid(xs, xs, indexing="ij")
+    verts = torch.stack([X.reshape(-1), Y.reshape(-1), torch.zeros(n * n, dtype=torch.float64)], 1)
+    verts[n + 1, 1] = height
+    a = (torch.arange(n - 1)[:, None] * n + torch.arange(n - 1)[None, :]).reshape(-1)
+    faces = torch.cat(
+        [torch.stack([a, a + 1, a + n + 1], 1), torch.stack([a, a + n + 1, a + n], 1)]
+    )
+    return verts, faces
+
+
+def test_dense_solve_of_every_pair_of_a_needle_mesh() -> None:
+    """k = n with needles: shift-inversion rounds the needles' huge eigenvalues away (its
+    checks fail at every shift), and LAPACK's answer, which passes, is the last resort (this
+    raised NotPositiveDefiniteError while the dense path shift-inverted only)."""
+    verts, faces = _grid_with_a_squashed_row(8, 1e-5)
+    L = tc.cotan_laplacian(verts, faces).to_dense().numpy()
+    M = tc.mass_matrix(verts, faces).to_dense().numpy()
+    pairs = _check(verts, faces, k=64)
+    assert pairs.info is not None and "LAPACK's generalized eigh passes" in pairs.info.notes
+    want = scipy.linalg.eigh(L, M, eigvals_only=True)
+    np.testing.assert_allclose(pairs.evals[1:].numpy(), want[1:], rtol=1e-9)
+    few = _check(verts, faces, k=9)  # shift-inverted: the small ones to 1e-12
+    assert few.info is not None and few.info.shift < 0
+    np.testing.assert_allclose(few.evals[1:].numpy(), want[1:9], rtol=1e-9)

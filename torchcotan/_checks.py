@@ -147,12 +147,11 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
 
 
 # Volumes and weights are computed in float64 whatever the input: squared edge lengths and
-# volumes must stay between 2^-1002 and 2^1000, and the largest volume a mesh can have 2^20
-# above the output dtype's smallest normal number (a quarter of its exponent range where that
-# is less: 2^7.5 for float16).
+# volumes must stay between 2^-1002 and 2^1000 (float64's normal numbers, with room for the
+# degeneracy test's tolerance); volumes outside the input dtype's range are refused once
+# computed (``check_volume_range``).
 _LOG2_KERNEL_MAX = 1000.0
 _LOG2_KERNEL_MIN = -1002.0  # float64's smallest normal number is 2^-1022
-_LOG2_MARGIN = 20.0
 
 
 def _power_of_two(log2: float) -> str:
@@ -161,49 +160,49 @@ def _power_of_two(log2: float) -> str:
     return f"{10.0 ** (log2 * math.log10(2.0) - exponent):.3g}e{exponent:+d}"
 
 
-def _check_size(
-    log2_d: float, n: int, dtype: torch.dtype, what: str, thing: str, example: str
-) -> None:
-    """The n-volumes of simplices with edges up to 2^log2_d long fit the kernels' float64 and do
-    not all underflow ``dtype`` (``what`` says what spans the mesh; ``thing`` is to be scaled,
-    as in ``example``)."""
-    info = torch.finfo(dtype)
-    low, high = math.log2(info.tiny), math.log2(info.max)
-    margin = min(_LOG2_MARGIN, (high - low) / 4)
-    scale_up = f"scale {thing} up (e.g. {example})"
-    if n * log2_d < low + margin:
+_SCALE_HINTS = {
+    "verts": ("the coordinates", "verts / verts.abs().max()"),
+    "sq_lengths": ("the squared lengths", "sq_lengths / sq_lengths.max()"),
+}
+
+
+def _check_size(log2_d: float, n: int, what: str, source: str) -> None:
+    """Squared lengths and n-volumes of simplices with edges up to 2^log2_d long fit the
+    float64 the kernels compute in (``what`` says what spans the mesh; ``source`` is "verts"
+    or "sq_lengths", what to scale)."""
+    thing, example = _SCALE_HINTS[source]
+    exponent = max(2, n) * log2_d  # the squared lengths (curves) or the volumes bind
+    if exponent < _LOG2_KERNEL_MIN:
         raise ValueError(
-            f"{what}: the {n}-volumes of such a mesh (at most {_power_of_two(n * log2_d)}) are "
-            f"within 2^{margin:g} of {dtype}'s smallest normal number {info.tiny:.3g}, so masses "
-            f"and volumes would underflow to zero or lose their digits; {scale_up}"
-            + (" or use float64" if dtype != torch.float64 else "")
+            f"{what}: the squared edge lengths and {n}-volumes of such a mesh (at most "
+            f"{_power_of_two(exponent)}) underflow the float64 the kernels compute in; scale "
+            f"{thing} up (e.g. {example})"
         )
-    if 2 * log2_d < _LOG2_KERNEL_MIN:  # curves: lengths fit, their squares do not
-        raise ValueError(
-            f"{what}: the squared edge lengths of such a mesh (at most "
-            f"{_power_of_two(2 * log2_d)}) underflow the float64 the kernels compute in; "
-            f"{scale_up}"
-        )
-    if max(2, n) * log2_d > _LOG2_KERNEL_MAX:
+    if exponent > _LOG2_KERNEL_MAX:
         raise ValueError(
             f"{what}: the squared edge lengths and {n}-volumes of such a mesh (up to "
-            f"{_power_of_two(max(2, n) * log2_d)}) overflow the float64 the kernels compute in; "
-            f"scale {thing} down (e.g. {example})"
+            f"{_power_of_two(exponent)}) overflow the float64 the kernels compute in; scale "
+            f"{thing} down (e.g. {example})"
         )
+
+
+def _span(x: Tensor) -> tuple[float, float]:
+    """(min, max) of x as floats, one host synchronisation; NaN and Inf propagate."""
+    y = x.detach()
+    lo, hi = torch.stack([y.min(), y.max()]).double().tolist()
+    return lo, hi
 
 
 def _check_coordinate_range(verts: Tensor, n: int, name: str) -> None:
-    """Finite coordinates (NaN and Inf propagate through min and max), and a span the volume
-    computations can represent: one host synchronisation.
+    """Finite coordinates, and a span the kernels' float64 can represent: one host
+    synchronisation.
 
-    A mesh whose coordinates span s has edges no longer than d = s sqrt(m) and n-volumes no larger
-    than d^n: where that is within 2^20 of the smallest normal number of verts' dtype, every
-    volume and mass would underflow to zero or lose its digits (a float32 surface spanning 1e-17,
-    a float64 one spanning 1e-152); where d^2 or d^n passes 2^1000, the float64 the kernels
-    compute in overflows (volumes that only pass the dtype's range are refused once computed)."""
+    A mesh whose coordinates span s has edges no longer than d = s sqrt(m) and n-volumes no
+    larger than d^n: where d^2 or d^n is below 2^-1002 (a surface spanning 1e-152) or above
+    2^1000 (tets spanning 1e100), float64 loses them (zero volumes counted as degenerate, NaN
+    weights)."""
     try:
-        y = verts.detach()
-        lo, hi = torch.stack([y.min(), y.max()]).double().tolist()  # 7x faster than aminmax
+        lo, hi = _span(verts)
     except RuntimeError:  # under vmap values cannot be read: the checks pass
         return
     if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -212,8 +211,47 @@ def _check_coordinate_range(verts: Tensor, n: int, name: str) -> None:
     if span == 0.0 or n < 1:
         return  # one point: every simplex is degenerate (zero volume, zero weight)
     log2_d = math.log2(span) + 0.5 * math.log2(verts.shape[-1])
-    what = f"{name} span {span:.3g}"
-    _check_size(log2_d, n, verts.dtype, what, "the coordinates", f"{name} / {name}.abs().max()")
+    _check_size(log2_d, n, f"{name} span {span:.3g}", "verts")
+
+
+def check_volume_range(vol: Tensor, n: int, source: Tensor, source_name: str) -> Tensor:
+    """Volumes (B, S) computed in float64 and rounded to a narrower dtype must fit it: Inf
+    where one passed its largest number, and where even the largest is below its smallest
+    normal number every volume and mass has underflowed or lost its digits (zeros as well,
+    where the mesh's size says they are not degenerate). One host synchronisation; none for
+    float64 (the span check bounds it). ``source`` is what the volumes came from ("verts"
+    (B, V, m) or "sq_lengths" (B, S, P))."""
+    if vol.dtype == torch.float64 or vol.numel() == 0:
+        return vol
+    info = torch.finfo(vol.dtype)
+    try:
+        largest = float(vol.detach().max())
+    except RuntimeError:  # vmap
+        return vol
+    thing, example = _SCALE_HINTS[source_name]
+    if largest > info.max:
+        raise ValueError(
+            f"simplex volumes must be finite: the mesh's {source_name} give volumes past "
+            f"{vol.dtype}'s largest number {info.max:.3g}; scale {thing} down (e.g. {example}) "
+            "or use float64"
+        )
+    if largest >= info.tiny:
+        return vol
+    if largest == 0.0:  # all degenerate, or all underflowed: the size decides
+        lo, hi = _span(source)
+        if source_name == "verts":
+            log2_d = (
+                math.log2(hi - lo) + 0.5 * math.log2(source.shape[-1]) if hi > lo else -math.inf
+            )
+        else:
+            log2_d = 0.5 * math.log2(hi) if hi > 0 else -math.inf
+        if log2_d == -math.inf or n * log2_d >= math.log2(info.tiny):
+            return vol  # no extent, or room for normal volumes: degenerate simplices
+    raise ValueError(
+        f"the largest simplex volume of this mesh is {largest:.3g}, below {vol.dtype}'s "
+        f"smallest normal number {info.tiny:.3g}: its volumes and masses underflow to zero or "
+        f"lose their digits; scale {thing} up (e.g. {example}) or use float64"
+    )
 
 
 def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> tuple[Tensor, bool]:
@@ -249,8 +287,7 @@ def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]
             f"got {tuple(sq.shape)}"
         )
     if sq.numel():
-        y = sq.detach()
-        lo, hi = torch.stack([y.min(), y.max()]).double().tolist()
+        lo, hi = _span(sq)
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ValueError("sq_lengths must be finite, got NaN or Inf")
         if lo < 0:
@@ -258,14 +295,8 @@ def check_sq_lengths(sq: Any, num_simplices: int, n: int) -> tuple[Tensor, bool]
                 f"sq_lengths must be non-negative (squared lengths), got values down to {lo:.3g}"
             )
         if hi > 0:
-            _check_size(
-                0.5 * math.log2(hi),
-                n,
-                sq.dtype,
-                f"the longest edge of sq_lengths is {math.sqrt(hi):.3g}",
-                "the squared lengths",
-                "sq_lengths / sq_lengths.max()",
-            )
+            what = f"the longest edge of sq_lengths is {math.sqrt(hi):.3g}"
+            _check_size(0.5 * math.log2(hi), n, what, "sq_lengths")
     return (sq if sq.ndim == 3 else sq.unsqueeze(0)), sq.ndim == 3
 
 

@@ -24,6 +24,7 @@ from ._checks import (
     check_simplices,
     check_sq_lengths,
     check_verts,
+    check_volume_range,
 )
 from .kernels import autograd as ka
 from .kernels.edges import degeneracy_tol, squared_edge_lengths_unchecked
@@ -123,7 +124,7 @@ class SimplexMesh:
 
     def _volumes(self, v: Tensor) -> Tensor:
         vol = ka.SimplexVolumes.apply(v, self.simplices, degeneracy_tol(v.dtype))
-        return _check_volumes(vol, "verts")
+        return check_volume_range(vol, self.n, v, "verts")
 
     def simplex_volumes(self, verts: Tensor) -> Tensor:
         """n-volume of each simplex, (S,) or (B, S); differentiable, backward the note's eq. (1)."""
@@ -157,7 +158,7 @@ class SimplexMesh:
         """n-volumes (S,) or (B, S) from squared edge lengths; differentiable."""
         sq, batched = check_sq_lengths(sq_lengths, self.num_simplices, self.n)
         vol = ka.IntrinsicVolumes.apply(sq.contiguous(), self.n, degeneracy_tol(sq.dtype))
-        vol = _check_volumes(vol, "sq_lengths")
+        vol = check_volume_range(vol, self.n, sq, "sq_lengths")
         return vol if batched else vol[0]
 
     def cotan_laplacian(self, verts: Tensor) -> Tensor:
@@ -375,15 +376,3 @@ class SimplexMesh:
         mask = torch.zeros(self.num_verts, dtype=torch.bool, device=self.device)
         mask[self.boundary_faces.reshape(-1)] = True
         return mask
-
-
-def _check_volumes(vol: Tensor, source: str) -> Tensor:
-    """Volumes computed in float64 and rounded to the input's dtype are Inf where they passed its
-    largest number: say so (the inputs were checked finite)."""
-    return check_finite(
-        vol,
-        "simplex volumes",
-        f": the mesh's {source} are too large for {vol.dtype}, whose largest number is "
-        f"{torch.finfo(vol.dtype).max:.3g}; scale them down (e.g. verts / verts.abs().max())"
-        + (" or use float64" if vol.dtype != torch.float64 else ""),
-    )

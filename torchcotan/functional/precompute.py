@@ -92,7 +92,7 @@ def compute_operators(
             parameters, written atomically (a temporary file renamed into place), so concurrent
             writers (DataLoader workers) are safe. A cache file that cannot be read, or that
             holds operators of another mesh, is recomputed and overwritten with a
-            ``RuntimeWarning`` naming it (never silently, never an error).
+            ``RuntimeWarning`` naming it (never silently; a folder that cannot be written raises).
         gradients: also build the per-vertex gradient operator and its frames
             (``functional.gradients``; DiffusionNet's spatial gradient features need them).
         robust: use the robust operators, which any mesh can be given (needles, zero-area and

@@ -289,16 +289,17 @@ def intrinsic_delaunay(
     eps = _check_flip_eps(eps)
     sq, pos, batched = _lengths_of(sq_lengths_or_verts, faces, lengths)
     V = pos.shape[1] if pos is not None else (int(faces.max()) + 1 if faces.numel() else 0)
-    edge_of, _, _, _ = _edge_table(faces, V)
+    edge_of, along, _, _ = _edge_table(faces, V)
     counts = np.bincount(edge_of)
     if (counts > 2).any():
         raise ValueError(
             f"faces have {int((counts > 2).sum())} edges in more than two faces (non-manifold): "
             "use tufted_cover (or robust_laplacian) for such meshes"
         )
-    wound, sq = _consistently_wound(faces, sq)
-    if wound is not faces:  # the halfedges of reversed faces run the other way
-        faces = wound
+    # an edge's two halfedges run the same way where the winding disagrees: orient first
+    same_way = np.bincount(edge_of, weights=along.astype(np.float64)) != 1.0
+    if bool((same_way & (counts == 2)).any()):
+        faces, sq = _consistently_wound(faces, sq)  # the halfedges of reversed faces turn
         edge_of, _, _, _ = _edge_table(faces, V)
     H = 3 * faces.shape[0]
     order = np.argsort(edge_of, kind="stable")

@@ -181,6 +181,7 @@ def wave_kernel_signature(
     # gives inf - inf for one of 1e-200 (the band then picks the nearest eigenvalue; the sum's
     # factor is kept finite there, where the difference's is 0)
     u = (e[None, :] - log_ev[:, None]).abs()  # (k, E)
+    width = max(width, torch.finfo(u.dtype).tiny)  # 1e-200 is 0 in float32: 0 / 0
     nearest = u.detach().min(0, keepdim=True).values
     total = ((u + nearest) / width).clamp(max=torch.finfo(u.dtype).max)
     g = torch.exp(-0.5 * ((u - nearest) / width) * total)

@@ -208,87 +208,97 @@ def _generalized_eigsh(
             res, orth = quality(L, M, evals, evecs)
         if not (res <= TOLERANCE and orth <= TOLERANCE) and n <= DENSE_FALLBACK_LIMIT:
             notes.append(f"{method}: residual {res:.2g} after refinement: dense solve")
-            return _checked_dense(
-                L, M, k, notes, ratio, median, "no shift gave eigenpairs that pass"
-            )
+            return _checked_dense(L, M, k, notes, "no shift gave eigenpairs that pass")
         return evals, evecs, SolveInfo(method, sigma, res, orth, tuple(notes))
     if n <= DENSE_FALLBACK_LIMIT:
         notes.append("no shift factored: dense solve")
-        return _checked_dense(
-            L, M, k, notes, ratio, median, "no shifted matrix L - sigma M factored"
-        )
+        return _checked_dense(L, M, k, notes, "no shifted matrix L - sigma M factored")
     raise _needles(ratio, median, "no shifted matrix L - sigma M could be factored")
 
 
 def _first_dense(
     L: Any, M: Any, k: int, notes: list[str]
 ) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
-    """The dense solve of a small pencil (or k close to n). LAPACK's generalized eigh reduces by
-    M's Cholesky factor, whose rounding (eps max_i L_ii / M_ii) is absolute: where needles make
+    """The dense solve of a small pencil (or k close to n): ``_robust_dense``."""
+    return _robust_dense(L, M, k, notes, "the dense solve fails")
+
+
+def _robust_dense(
+    L: Any, M: Any, k: int, notes: list[str], why: str
+) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
+    """A dense solve that must pass the check. LAPACK's generalized eigh reduces by M's
+    Cholesky factor, whose rounding (eps max_i L_ii / M_ii) is absolute: where needles make
     some L_ii / M_ii 1e16 times the median, every small eigenvalue is lost in it (a square with
     one needle: [-2.8e8, -2.8e8, -2.8e8] for [0, 3, 6], with a residual that can pass the
-    check). Where the ratios spread beyond ``DENSE_SPREAD`` (or the plain solve fails its check)
-    the dense solve is a shift-invert one instead (``_dense_shift_invert``), exact there."""
+    check). Where the ratios spread beyond ``DENSE_SPREAD``, or LAPACK's answer fails the
+    check, the dense solve shift-inverts instead (``_dense_shift_invert``, the largest shift of
+    ``SHIFTS`` that factors first: its rounding, about eps (lambda - sigma)^2 / |sigma|, is the
+    smallest), and LAPACK's answer is the last resort where it passes (k = n on a needle mesh:
+    shift-inversion rounds the needles' huge eigenvalues away). On a pencil so extreme that
+    nothing passes (every eigenvalue 6e16 with residual 9e-5), that is said, not returned."""
     ratio = L.diagonal() / np.maximum(M.diagonal(), np.finfo(float).tiny)
     positive = ratio[ratio > 0]
     median = float(np.median(positive)) if positive.size else 1.0
     spread = float(ratio.max()) / median if positive.size else 1.0
+    plain = None
     if spread <= DENSE_SPREAD:
-        evals, evecs, info = _dense(L, M, k, notes)
-        if info.residual <= TOLERANCE and info.orthogonality <= TOLERANCE:
-            return evals, evecs, info
-        notes.append(f"dense: residual {info.residual:.2g}: dense shift-invert")
+        plain = _dense(L, M, k, notes)
+        if _passes(plain[2]):
+            return plain
+        notes.append(f"dense: residual {plain[2].residual:.2g}: dense shift-invert")
     else:
-        notes.append(f"L_ii / M_ii up to {spread:.2g} times the median: dense shift-invert")
-    for rel in SHIFTS:
+        notes.append(f"L_ii / M_ii up to {spread:.3g} times the median: dense shift-invert")
+    for rel in SHIFTS[::-1]:
         sigma = -rel * median
         got = _dense_shift_invert(L, M, k, sigma)
-        if got is None:
-            notes.append(f"L - sigma M not positive definite at sigma = {sigma:.3g}")
+        if isinstance(got, str):
+            notes.append(f"dense shift-invert at sigma = {sigma:.3g}: {got}")
             continue
         evals, evecs = got
         res, orth = quality(L, M, evals, evecs)
         if res <= TOLERANCE and orth <= TOLERANCE:
             return evals, evecs, SolveInfo("dense", sigma, res, orth, tuple(notes))
         notes.append(f"dense shift-invert at sigma = {sigma:.3g}: residual {res:.2g}")
-    raise _needles(ratio, median, "the dense solve fails at every shift")
+    if plain is None:
+        plain = _dense(L, M, k, notes)
+        if _passes(plain[2]):
+            notes.append("LAPACK's generalized eigh passes")
+            return plain[0], plain[1], plain[2]._replace(notes=tuple(notes))
+    raise _needles(ratio, median, f"{why} (residual {plain[2].residual:.2g})")
+
+
+def _passes(info: SolveInfo) -> bool:
+    return info.residual <= TOLERANCE and info.orthogonality <= TOLERANCE
 
 
 def _dense_shift_invert(
     L: Any, M: Any, k: int, sigma: float
-) -> tuple[np.ndarray, np.ndarray] | None:
+) -> tuple[np.ndarray, np.ndarray] | str:
     """The k smallest pairs from the largest of ``T = R^{-T} M R^{-1}``, ``L - sigma M = R^T R``
     (dense Cholesky): T's eigenvalues are ``1 / (lambda - sigma)``, with rounding relative to
     the largest, so the small lambdas are accurate whatever the spread of L_ii / M_ii; phi =
-    R^{-1} y / sqrt(mu) is M-orthonormal. None where ``L - sigma M`` does not factor."""
+    R^{-1} y / sqrt(mu) is M-orthonormal. Where it cannot be had, why (a string)."""
     Md = M.toarray()
     try:
         R = scipy.linalg.cholesky(L.toarray() - sigma * Md, lower=False)
     except np.linalg.LinAlgError:
-        return None
+        return "L - sigma M not positive definite"
     n = Md.shape[0]
     W = scipy.linalg.solve_triangular(R, Md, trans="T")  # R^{-T} M
     T = scipy.linalg.solve_triangular(R, W.T, trans="T").T  # R^{-T} M R^{-1}
     mu, Y = scipy.linalg.eigh(0.5 * (T + T.T), subset_by_index=(n - k, n - 1))
     mu, Y = mu[::-1], Y[:, ::-1]
     if not bool((mu > 0).all()):
-        return None
+        return f"{int((mu <= 0).sum())} eigenvalues of the inverse are not positive (rounding)"
     evecs = scipy.linalg.solve_triangular(R, Y) / np.sqrt(mu)[None, :]
     return sigma + 1.0 / mu, np.ascontiguousarray(evecs)
 
 
 def _checked_dense(
-    L: Any, M: Any, k: int, notes: list[str], ratio: np.ndarray, median: float, why: str
+    L: Any, M: Any, k: int, notes: list[str], why: str
 ) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
-    """The dense solve of a fallback, which must pass the check too: on a pencil so extreme
-    that no shift factors, LAPACK's answer is rounding as well (a needle mesh: every eigenvalue
-    6e16 with residual 9e-5), and that is said, not returned."""
-    evals, evecs, info = _dense(L, M, k, notes)
-    if info.residual <= TOLERANCE and info.orthogonality <= TOLERANCE:
-        return evals, evecs, info
-    raise _needles(
-        ratio, median, f"{why}, and the dense solve fails (residual {info.residual:.2g})"
-    )
+    """The dense solve of a fallback (``_robust_dense``), which must pass the check too."""
+    return _robust_dense(L, M, k, notes, f"{why}, and the dense solve fails")
 
 
 def _needles(ratio: np.ndarray, median: float, why: str) -> NotPositiveDefiniteError:
