@@ -167,10 +167,15 @@ def test_mini_mlp_checks_the_widths() -> None:
 def test_mini_mlp_is_once_differentiable() -> None:
     layers = _linears((3, 4, 2))
     x = torch.randn(5, 3, dtype=torch.float64, requires_grad=True)
-    out = mini_mlp([x], [lin.weight for lin in layers], [lin.bias for lin in layers], 0.0)
-    (g,) = torch.autograd.grad(out.square().sum(), x, create_graph=True)
-    with pytest.raises(RuntimeError, match=r"once_differentiable|twice"):
-        g.sum().backward()
+    weights = [lin.weight for lin in layers]
+    out = mini_mlp([x], weights, [lin.bias for lin in layers], 0.0)
+    # refused where the graph of its backward is asked for, also where only the weights'
+    # second derivative is wanted (torch's once_differentiable silently dropped it there)
+    with pytest.raises(RuntimeError, match=r"_MiniMLP has a hand-written backward"):
+        torch.autograd.grad(out.square().sum(), x, create_graph=True)
+    again = mini_mlp([x], weights, [lin.bias for lin in layers], 0.0)
+    (g,) = torch.autograd.grad(again.square().sum(), x)  # first order: fine
+    assert g.shape == x.shape
 
 
 # ----------------------------------------------------------------------------- gradient features
@@ -311,9 +316,8 @@ def test_unfused_block_takes_double_backward_and_vmap() -> None:
     torch.testing.assert_close(mapped, torch.stack([block(t, ops) for t in xb]))
     # the fused block says so when asked for a second derivative
     fused = DiffusionNetBlock(3, (5,), dropout=False).double()
-    (g,) = torch.autograd.grad(fused(x, ops).square().sum(), x, create_graph=True)
-    with pytest.raises(RuntimeError, match=r"once_differentiable|twice"):
-        g.sum().backward()
+    with pytest.raises(RuntimeError, match=r"differentiable once: create_graph=True"):
+        torch.autograd.grad(fused(x, ops).square().sum(), x, create_graph=True)
 
 
 def test_block_runs_under_cpu_autocast() -> None:
@@ -362,3 +366,56 @@ def test_relu_dropout_takes_the_torch_ops_where_a_forced_backend_cannot() -> Non
     torch.manual_seed(2)
     want = h.clone().clamp_min_(0.0).mul_(dropout_keep(h, 0.5))
     assert torch.equal(got, want)
+
+
+def _penalty_gradient(net: torch.nn.Module, x: torch.Tensor, ops: tc.Operators) -> torch.Tensor:
+    """d/d(first weight) of |d sum(net(x)) / dx|^2 (a gradient penalty)."""
+    (g,) = torch.autograd.grad(net(x, ops).sum(), x, create_graph=True)
+    weight = next(net.parameters())
+    (d,) = torch.autograd.grad(g.square().sum(), weight)
+    return d
+
+
+def test_gradient_penalties_are_exact_or_refused() -> None:
+    """The fused net's penalty gradient with respect to its weights came out wrong (torch's
+    once_differentiable dropped the weights' part where the incoming gradients needed none):
+    now refused; torch's graph (fused=False, no gradient features) matches finite
+    differences."""
+    ops = _small_ops()
+    x = torch.randn(ops.num_verts, 3, dtype=torch.float64, generator=_gen(3), requires_grad=True)
+
+    def net(fused: bool, **kw: object) -> torch.nn.Module:
+        torch.manual_seed(0)
+        return tc.nn.DiffusionNet(
+            3,
+            2,
+            C_width=6,
+            N_block=1,
+            dropout=False,
+            fused=fused,
+            **kw,  # type: ignore[arg-type]
+        ).double()
+
+    plain = net(False, with_gradient_features=False)
+    d = _penalty_gradient(plain, x, ops)
+    weight = next(plain.parameters())
+    h, (i, j) = 1e-6, (1, 2)
+
+    def value() -> float:
+        (g,) = torch.autograd.grad(plain(x, ops).sum(), x)
+        return float(g.square().sum())
+
+    with torch.no_grad():
+        weight[i, j] += h
+    up = value()
+    with torch.no_grad():
+        weight[i, j] -= 2 * h
+    down = value()
+    assert abs(float(d[i, j]) - (up - down) / (2 * h)) <= 1e-6 * max(1.0, abs(float(d[i, j])))
+    for refused in (
+        net(True, with_gradient_features=False),
+        net(False, with_gradient_features=True),
+        net(False, with_gradient_features=False, diffusion_method="implicit"),
+    ):
+        with pytest.raises(RuntimeError, match=r"differentiable once: create_graph=True"):
+            _penalty_gradient(refused, x, ops)

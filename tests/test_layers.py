@@ -18,7 +18,7 @@ PACKAGE = Path(torchcotan.__file__).parent
 
 # Lowest first; a module may import modules of its own layer or of layers below it.
 LAYERS = [
-    ["_checks", "_backend", "kernels", "kernels.*", "topology", "meshes"],
+    ["_checks", "_backend", "_autograd", "kernels", "kernels.*", "topology", "meshes"],
     ["linalg", "linalg.*"],
     ["simplex_mesh", "operators"],
     ["functional", "functional.*", "packing"],

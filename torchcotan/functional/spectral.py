@@ -8,8 +8,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch
 from torch import Tensor
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
+from .._autograd import differentiable_once
 from .._checks import check_int, check_mass_kind, check_real
 from ..linalg.eigsh import SolveInfo, generalized_eigsh
 from ..linalg.pattern import SparsityPattern
@@ -75,7 +76,7 @@ class _Eigs(torch.autograd.Function):
         return ev, vec
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(
         ctx: Any, gev: Tensor | None, gvec: Tensor | None
     ) -> tuple[Tensor | None, Tensor | None, None, None, None]:

@@ -12,9 +12,10 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
 from .. import _backend
+from .._autograd import differentiable_once
 
 
 class EdgeWeights(torch.autograd.Function):
@@ -34,7 +35,7 @@ class EdgeWeights(torch.autograd.Function):
         return _backend.select(verts).edge_weights(verts, simplices, pair_edge, num_edges, tol)
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, wbar: Tensor) -> tuple[Tensor | None, None, None, None, None]:
         verts, simplices, pair_edge = ctx.saved_tensors
         if not ctx.needs_input_grad[0]:
@@ -56,7 +57,7 @@ class SimplexVolumes(torch.autograd.Function):
         return _backend.select(verts).volumes(verts, simplices, tol)
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, volbar: Tensor) -> tuple[Tensor | None, None, None]:
         verts, simplices = ctx.saved_tensors
         if not ctx.needs_input_grad[0]:
@@ -89,7 +90,7 @@ class IntrinsicPairWeights(torch.autograd.Function):
         return w
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, wbar: Tensor) -> tuple[Tensor | None, None, None]:
         (sq,) = ctx.saved_tensors
         if not ctx.needs_input_grad[0]:
@@ -109,7 +110,7 @@ class IntrinsicVolumes(torch.autograd.Function):
         return vol
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, volbar: Tensor) -> tuple[Tensor | None, None, None]:
         # The intrinsic eq. (1): dV/dG = V/2 G^{-1} with G_ab = (l_0a + l_0b - l_ab)/2 gives
         # dV/d(l_ab^2) = w_ab / 2 for every local edge ab, w the pair weight.

@@ -16,8 +16,9 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
+from .._autograd import differentiable_once
 from .._checks import check_finite
 from .pattern import SparsityPattern
 
@@ -165,7 +166,7 @@ class _SPDSolve(torch.autograd.Function):
         return X
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, Xbar: Tensor) -> tuple[Tensor | None, Tensor | None, None, None, None]:
         X, values = ctx.saved_tensors
         factor = ctx.factor

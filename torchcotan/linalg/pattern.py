@@ -9,9 +9,10 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
 from .. import _backend
+from .._autograd import differentiable_once
 from ..kernels.layout import RowLayout
 
 
@@ -298,7 +299,7 @@ class _Assemble(torch.autograd.Function):
         return kernels.assemble(layout, pattern.edges, off.detach(), d, sign)
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, gv: Tensor) -> tuple[Tensor | None, Tensor | None, None, None]:
         p = ctx.pattern
         goff = ctx.sign * (gv[:, p.upper_pos] + gv[:, p.lower_pos])
@@ -333,7 +334,7 @@ class _PatternMatmul(torch.autograd.Function):
         return _backend.select(values).csr_matmul_multi(layout, values.detach().contiguous(), X)
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
         values, X = ctx.saved_tensors
         p = ctx.pattern
@@ -359,7 +360,7 @@ class _LaplacianMatmul(torch.autograd.Function):
         return _csr_matmul(pattern, w, X)
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, gY: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
         w, X = ctx.saved_tensors
         p = ctx.pattern

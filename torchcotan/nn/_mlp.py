@@ -24,9 +24,10 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
 from .. import _backend
+from .._autograd import differentiable_once
 from ..kernels.torch_ops import WORD_INTS, word_bits
 
 
@@ -104,7 +105,7 @@ class _MiniMLP(torch.autograd.Function):
         return h
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
         P, scales = ctx.num_parts, ctx.scales
         saved = ctx.saved_tensors

@@ -7,9 +7,10 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.autograd.function import FunctionCtx, once_differentiable
+from torch.autograd.function import FunctionCtx
 
 from .. import _backend
+from .._autograd import differentiable_once
 from .._checks import as_int, check_floating, check_like_params
 
 
@@ -113,7 +114,7 @@ class _ComplexFeatures(torch.autograd.Function):
         return f
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         g, b, f, W = ctx.saved_tensors
         V, C = f.shape
@@ -152,7 +153,7 @@ class _RealFeatures(torch.autograd.Function):
         return f
 
     @staticmethod
-    @once_differentiable
+    @differentiable_once
     def backward(ctx: Any, df: Tensor) -> tuple[Tensor | None, Tensor | None, Tensor | None]:
         g, a, b, f, A_re, *rest = ctx.saved_tensors
         A_im = rest[0] if rest else None
