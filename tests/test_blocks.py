@@ -133,11 +133,11 @@ def test_block_errors() -> None:
         match=r"init_time must be a positive float or 3 positive times, got shape \(2,\)",
     ):
         DiffusionNetBlock(3, init_time=[1e-3, 1e-2])
-    with pytest.raises(ValueError, match=r"init_time must be .*, got shape \(3,\)"):
-        DiffusionNetBlock(3, init_time=[1e-3, 0.0, 1e-2])
     with pytest.raises(
-        ValueError, match=r"init_time must be a positive float or 3 positive times, got -1.0"
+        ValueError, match=r"init_time must be positive and finite, got \[0.001, 0.0, "
     ):
+        DiffusionNetBlock(3, init_time=[1e-3, 0.0, 1e-2])
+    with pytest.raises(ValueError, match=r"init_time must be positive and finite, got -1.0"):
         DiffusionNetBlock(3, init_time=-1.0)
     with pytest.raises(ValueError, match=r"method must be one of"):
         DiffusionNetBlock(3, diffusion_method="dense")
@@ -212,10 +212,14 @@ def test_pool_errors() -> None:
         global_pool(x, ops, "sum")
     with pytest.raises(ValueError, match=rf"x must have {2 * ops.num_verts} rows for meshes of"):
         global_pool(x, [ops, ops])
-    with pytest.raises(
-        ValueError, match=r"x must be a floating point tensor of shape \(V, C\), got \(\d+,\)"
-    ):
+    with pytest.raises(ValueError, match=r"x must have shape \(V, C\), got \(\d+,\)"):
         global_pool(x[:, 0], ops)
+    with pytest.raises(
+        TypeError, match=r"x must be a floating point tensor \(V, C\), got torch.int64"
+    ):
+        global_pool(x.long(), ops)
+    with pytest.raises(ValueError, match=r"x must be finite, got \d+ NaN"):
+        global_pool(torch.where(torch.arange(x.shape[0])[:, None] == 0, float("nan"), x), ops)
     with pytest.raises(ValueError, match=r"at least one Operators, got an empty sequence"):
         global_pool(x, [])
     with pytest.raises(TypeError, match=r"sequence of Operators, got elements of type \['str'\]"):

@@ -5,6 +5,8 @@ batch asked for outputs per face."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 from pathlib import Path
 
 import numpy as np
@@ -231,3 +233,73 @@ def test_fields_batched_over_one_mesh_and_split_and_solve_inputs(
     ints = torch.ones(verts.shape[0], dtype=torch.long)
     with pytest.raises(TypeError, match=r"B must be a floating point tensor .* got a torch.int64"):
         tc.solve_shifted(verts, faces, ints, 0.5)
+
+
+def test_save_mesh_refuses_what_its_formats_cannot_hold(tmp_path: Path) -> None:
+    """Vertices in R^4 lost a coordinate in .obj, kept it under a plain OFF header (read back as
+    3), crashed meshio's PLY writer; fields as a list, or of bools, failed deep inside."""
+    V = torch.tensor([[0, 0, 0, 1], [1, 0, 0, 2], [0, 1, 0, 3.0]])
+    F = torch.tensor([[0, 1, 2]])
+    for suffix in (".off", ".obj", ".ply", ".stl"):
+        with pytest.raises(ValueError, match=rf"{suffix} files hold at most 3 coordinates"):
+            save_mesh(tmp_path / f"x{suffix}", V, F)
+    save_mesh(tmp_path / "x.vtu", V, F)  # formats with m > 3 keep them
+    h = torch.ones(3)
+    with pytest.raises(TypeError, match=r"fields must be a mapping .*got list"):
+        save_mesh(tmp_path / "f.vtu", V, F, fields=[h])  # type: ignore[arg-type]
+    for bad in (h.bool(), h.half(), h.to(torch.complex64)):
+        with pytest.raises(TypeError, match=r"field 'h' must hold integers, float32 or float64"):
+            save_mesh(tmp_path / "f.vtu", V, F, fields={"h": bad})
+    save_mesh(tmp_path / "f.vtu", V, F, fields={"h": h, "i": h.long()})
+
+
+def test_layer_settings_picture_paths_and_feature_arguments(tmp_path: Path) -> None:
+    """Each failed deep inside or said the wrong thing: SpectralFeatures("4", 1) compared a
+    str, 2.5 waited for forward; init_time="a" said "invalid data type 'str'", a NaN time
+    "got shape (2,)"; a picture path without a suffix was written under another name; a single
+    path given to features_to_files was iterated character by character."""
+    from torchcotan.examples.volumes.cli import main as volumes_main
+    from torchcotan.features import features_to_files
+    from torchcotan.render import check_picture_path
+
+    for hks in ("4", None, 2.5, torch.tensor([0.1, 1.0])):
+        with pytest.raises(TypeError, match=r"hks and wks must be ints"):
+            tc.nn.SpectralFeatures(hks, 1)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"wks_sigma must be positive and finite"):
+        tc.nn.SpectralFeatures(2, 2, wks_sigma=float("nan"))
+    assert tc.nn.SpectralFeatures(np.int64(3), 0).hks == 3
+    with pytest.raises(TypeError, match=r"init_time must be a positive float or 2 positive"):
+        tc.nn.LearnedDiffusion(2, init_time="a")  # type: ignore[arg-type]
+    with pytest.raises(
+        ValueError, match=r"init_time must be positive and finite, got \[1.0, nan\]"
+    ):
+        tc.nn.LearnedDiffusion(2, init_time=torch.tensor([1.0, float("nan")]))
+    (tmp_path / "file").write_text("")
+    for bad, message in (
+        (tmp_path / "picture", r"must end in a picture format's suffix"),
+        (tmp_path, r"must be a picture file, got the folder"),
+        (tmp_path / "file" / "x.png", r"is a file, not a folder"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            check_picture_path(bad)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        rc = volumes_main(
+            [
+                "picture",
+                "model.pt",
+                str(tmp_path),
+                "--seg",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "vp"),
+            ]
+        )
+    assert rc == 2 and "--out must end in a picture format's suffix" in err.getvalue()
+    out, spot = tmp_path / "features", Path(tc.__file__).parent / "data" / "spot.obj"
+    (result,) = features_to_files(str(spot), out, k=8, hks=2, wks=0, progress=False)
+    assert result.error is None and (out / "spot.npz").is_file()
+    with pytest.raises(TypeError, match=r"workers must be ints, got '2'"):
+        features_to_files([spot], out, workers="2")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"need k >= 1"):
+        features_to_files([spot], out, k=0)

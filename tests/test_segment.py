@@ -370,3 +370,63 @@ def test_robust_keeps_every_face_as_given(data: Path, tmp_path: Path) -> None:
             assert torch.equal(s.source, torch.arange(F + 2))
             assert s.ops.simplices.shape[0] == F + 2
             assert bool(torch.isfinite(s.features).all())
+
+
+def test_evaluations_of_nothing_or_of_untrained_categories_exit_2(
+    data: Path, tmp_path: Path
+) -> None:
+    """An evaluation where every mesh failed printed "accuracy: nan%" with exit 0; categories
+    the model never trained were scored by untrained heads (13% "accuracy")."""
+    meshes, seg, model = tmp_path / "meshes", str(data / "seg"), tmp_path / "model.pt"
+    shutil.copytree(data / "meshes", meshes)
+    common = ["--seg", seg, "--no-cache"]
+    rc, _, err = _run(
+        "train", str(meshes), *common, "--out", str(model), "--categories", "capsule", *QUICK
+    )
+    assert rc == 0, err
+    rc, _, err = _run("evaluate", str(meshes), *common, "--model", str(model), "--no-progress")
+    assert rc == 2 and "categories ['disc'] of the labels file were not trained" in err
+    for i in range(6):
+        (meshes / f"capsule_{i}.off").write_text("OFF\n3 1 0\n0 0 0\n")  # truncated
+    rc, out, err = _run(
+        "evaluate",
+        str(meshes),
+        *common,
+        "--model",
+        str(model),
+        "--categories",
+        "capsule",
+        "--all",
+        "--no-progress",
+    )
+    assert rc == 2 and "no mesh could be evaluated: all 6 failed: capsule_0.off" in err, out
+
+
+def test_settings_and_part_tables_are_checked(data: Path, tmp_path: Path) -> None:
+    """--lr inf trained a model of NaN parameters and saved it; 1e300 crashed inside Adam;
+    short rows of parts.csv raised AttributeError, repeated part ids were merged; a .seg line
+    of two ids counted as two lines."""
+    meshes, seg = str(data / "meshes"), str(data / "seg")
+    for lr in ("inf", "nan", "1e300"):
+        rc, _, err = _run(
+            "train", meshes, "--seg", seg, "--out", str(tmp_path / "m.pt"), "--lr", lr
+        )
+        assert rc == 2 and re.search(r"lr must be (finite|> 0 and below)", err), err
+    assert not (tmp_path / "m.pt").exists()
+    with pytest.raises(ValueError, match=r"label_smoothing must be finite"):
+        SegConfig(label_smoothing=float("nan"))
+    from torchcotan.examples.classify.training import check_converging
+
+    with pytest.raises(ValueError, match=r"training diverged in epoch 3 \(mean loss nan\)"):
+        check_converging(float("nan"), 3)
+    for body, message in (
+        ("cup,2\n", r"line 2: the row has no name"),
+        ("cup\n", r"line 2: the row has no part, name"),
+        ("cup,0,body\ncup,0,handle\n", r"line 3: part 0 of 'cup' is listed twice \('body', then"),
+    ):
+        (tmp_path / "parts.csv").write_text("category,part,name\n" + body)
+        with pytest.raises(ValueError, match=message):
+            read_parts(tmp_path)
+    (tmp_path / "b.seg").write_text("0\n1 2\n")
+    with pytest.raises(ValueError, match=r"one integer part id per line, got '1 2' on line 2"):
+        read_face_labels(tmp_path / "b.seg", 3, 3)

@@ -105,7 +105,11 @@ def _info(path: str | None) -> int:
             f"{r.slivers} simplices below {SLIVER_DEGREES:g} deg"
         )
     lines += [
-        f"cotan weights   min {r.min_weight:.4g}, max {r.max_weight:.4g}, negative: {r.negative_weights} of {r.num_edges}",
+        (
+            f"cotan weights   min {r.min_weight:.4g}, max {r.max_weight:.4g}, negative: {r.negative_weights} of {r.num_edges}"
+            if r.num_edges
+            else "cotan weights   none: the mesh has no edges"
+        ),
         f"robust repairs  {r.nonmanifold_faces} non-manifold {'edges' if r.n == 2 else 'facets'}, "
         f"{r.unmargined} simplices mollified"
         + (f", {r.robust_flips} cover edges flipped to intrinsic Delaunay" if r.n == 2 else ""),

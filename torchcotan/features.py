@@ -267,7 +267,24 @@ def features_to_files(
     """
     from tqdm.auto import tqdm
 
+    if isinstance(paths, (str, os.PathLike)):  # one file (a string is no list of paths)
+        paths = [Path(paths)]
     paths = [Path(p) for p in paths]
+    counts = {"k": as_int(k), "hks": as_int(hks), "wks": as_int(wks), "workers": as_int(workers)}
+    wrong = {
+        name: given
+        for name, given in zip(counts, (k, hks, wks, workers), strict=True)
+        if counts[name] is None
+    }
+    if wrong:
+        raise TypeError(
+            f"{', '.join(wrong)} must be ints, got {', '.join(map(repr, wrong.values()))}"
+        )
+    k, hks, wks, workers = (int(v) for v in counts.values())  # type: ignore[arg-type]
+    if k < 1 or hks < 0 or wks < 0 or hks + wks == 0:
+        raise ValueError(
+            f"need k >= 1, hks and wks >= 0 and not both 0, got k={k}, hks={hks}, wks={wks}"
+        )
     stems = [p.stem for p in paths]
     clashes = sorted({s for s in stems if stems.count(s) > 1})
     if clashes:

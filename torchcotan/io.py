@@ -581,8 +581,17 @@ def save_mesh(
     if not p.parent.is_dir():
         raise ValueError(f"cannot write {str(p)!r}: the folder {str(p.parent)!r} does not exist")
     point_data: dict[str, np.ndarray] = {}
+    if fields is not None and not isinstance(fields, Mapping):
+        raise TypeError(
+            f"fields must be a mapping {{name: (V,) or (V, C) array}}, got {type(fields).__name__}"
+        )
     for name, value in (fields or {}).items():
         a = np.asarray(value.detach().cpu().numpy() if isinstance(value, Tensor) else value)
+        if not (np.issubdtype(a.dtype, np.integer) or a.dtype in (np.float32, np.float64)):
+            raise TypeError(
+                f"field {name!r} must hold integers, float32 or float64 (what the formats "
+                f"store), got {a.dtype}"
+            )
         if a.ndim not in (1, 2) or a.shape[0] != v.shape[0]:
             raise ValueError(
                 f"field {name!r} must have shape ({v.shape[0]},) or ({v.shape[0]}, C), got {a.shape}"
@@ -603,6 +612,11 @@ def save_mesh(
         raise ValueError(
             f"{suffix} files hold triangles, got {_SIMPLEX_CELLS[n]} cells: write them to one of "
             ".vtu, .vtk, .msh or .mesh"
+        )
+    if v.shape[1] > 3 and suffix in _TRIANGLE_ONLY:
+        raise ValueError(
+            f"{suffix} files hold at most 3 coordinates per vertex, got verts of shape "
+            f"{v.shape} (m = {v.shape[1]}): write them to one of .vtu, .vtk or .mesh"
         )
     if v.shape[1] < 3 and p.suffix.lower() in {".ply", ".obj", ".off", ".stl"}:
         v = np.concatenate([v, np.zeros((v.shape[0], 3 - v.shape[1]))], axis=1)

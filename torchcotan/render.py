@@ -404,15 +404,27 @@ def render(
 ) -> None:
     """Write ``render_figure(verts, simplices, **options)`` to ``out`` at ``dpi`` (its folder must
     exist; the CLI creates it). The suffix picks the format (.png, .pdf, .svg, ...)."""
+    path = check_picture_path(out)
+    render_figure(verts, simplices, **options).savefig(path, dpi=dpi)
+
+
+def check_picture_path(out: str | os.PathLike[str], name: str = "out") -> Path:
+    """A path matplotlib writes as given: a picture format's suffix (it would append ".png"
+    to another and write a file of another name), not a folder, not under a file."""
     from matplotlib.backend_bases import FigureCanvasBase
 
     path = Path(out)
     formats = FigureCanvasBase.get_supported_filetypes()
     if path.is_dir():
-        raise ValueError(f"out must be a picture file, got the folder {str(path)!r}")
+        raise ValueError(f"{name} must be a picture file, got the folder {str(path)!r}")
     if path.suffix.lower().lstrip(".") not in formats:
         raise ValueError(
-            f"out must end in a picture format's suffix ({', '.join(sorted('.' + f for f in formats))}), "
-            f"got {str(path)!r}"
+            f"{name} must end in a picture format's suffix "
+            f"({', '.join(sorted('.' + f for f in formats))}), got {str(path)!r}"
         )
-    render_figure(verts, simplices, **options).savefig(path, dpi=dpi)
+    parent = path.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"cannot write {str(path)!r}: {str(parent)!r} is a file, not a folder")
+    return path

@@ -11,7 +11,14 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .._checks import as_int, as_positive_ints, as_real, check_floating, check_like_params
+from .._checks import (
+    as_int,
+    as_positive_ints,
+    as_real,
+    check_finite,
+    check_floating,
+    check_like_params,
+)
 from ..functional.gradients import apply_vertex_gradient
 from ..operators import Operators, PackedOperators, pack_operators
 from ._mlp import dropout_keep, mini_mlp
@@ -201,9 +208,13 @@ def global_pool(
     """
     if mode not in POOL_MODES:
         raise ValueError(f"mode must be one of {POOL_MODES}, got {mode!r}")
-    if not isinstance(x, Tensor) or not x.is_floating_point() or x.ndim != 2:
-        got = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-        raise ValueError(f"x must be a floating point tensor of shape (V, C), got {got}")
+    if not isinstance(x, Tensor):
+        raise TypeError(f"x must be a torch.Tensor (V, C), got {type(x).__name__}")
+    if not x.is_floating_point():
+        raise TypeError(f"x must be a floating point tensor (V, C), got {x.dtype}")
+    if x.ndim != 2:
+        raise ValueError(f"x must have shape (V, C), got {tuple(x.shape)}")
+    check_finite(x, "x")
     if isinstance(ops, PackedOperators):
         sizes, mass, vert_to_mesh = list(ops.sizes), ops.mass, ops.vert_to_mesh
     elif isinstance(ops, (Operators, Sequence)):

@@ -45,13 +45,21 @@ class LearnedDiffusion(nn.Module):
         if value is None or value < 1:
             raise ValueError(f"channels must be an int >= 1, got {channels!r}")
         channels = value
-        given = torch.as_tensor(init_time, dtype=torch.float64).detach()
+        try:
+            given = torch.as_tensor(init_time, dtype=torch.float64).detach()
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(
+                f"init_time must be a positive float or {channels} positive times, got "
+                f"{init_time!r}"
+            ) from None
         times = given.expand(channels) if given.ndim == 0 else given
-        if times.shape != (channels,) or not bool((times > 0).all() & times.isfinite().all()):
-            got = float(given) if given.ndim == 0 else f"shape {tuple(given.shape)}"
+        if times.shape != (channels,):
             raise ValueError(
-                f"init_time must be a positive float or {channels} positive times, got {got}"
+                f"init_time must be a positive float or {channels} positive times, got shape "
+                f"{tuple(given.shape)}"
             )
+        if not bool((times > 0).all() & times.isfinite().all()):
+            raise ValueError(f"init_time must be positive and finite, got {given.tolist()}")
         self.channels, self.method = channels, method
         self.log_time = nn.Parameter(times.log().to(torch.get_default_dtype()).clone())
 

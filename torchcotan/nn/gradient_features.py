@@ -11,7 +11,7 @@ from torch.autograd.function import FunctionCtx
 
 from .. import _backend
 from .._autograd import differentiable_once
-from .._checks import as_int, check_floating, check_like_params
+from .._checks import as_int, check_finite, check_floating, check_like_params
 
 
 class SpatialGradientFeatures(nn.Module):
@@ -56,6 +56,7 @@ class SpatialGradientFeatures(nn.Module):
                 f"grads must have shape (V, d, {self.channels}), got {tuple(grads.shape)}"
             )
         check_like_params(grads, self.A_re.weight, "grads", "SpatialGradientFeatures", "layer")
+        check_finite(grads, "grads")
         V, d, C = grads.shape
         if complex_form:
             if d != 2:

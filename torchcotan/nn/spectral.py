@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor, nn
 
+from .._checks import as_int, check_real
 from ..functional.signatures import heat_kernel_signature, wave_kernel_signature
 
 
@@ -22,8 +25,17 @@ class SpectralFeatures(nn.Module):
 
     def __init__(self, hks: int = 16, wks: int = 16, wks_sigma: float | None = None) -> None:
         super().__init__()
+        h, w = as_int(hks), as_int(wks)
+        if h is None or w is None:
+            raise TypeError(f"hks and wks must be ints (counts), got hks={hks!r}, wks={wks!r}")
+        hks, wks = h, w
         if hks < 0 or wks < 0 or hks + wks == 0:
             raise ValueError(f"hks and wks must be >= 0 and not both 0, got hks={hks}, wks={wks}")
+        if wks_sigma is not None:
+            sigma = check_real(wks_sigma, "wks_sigma")
+            if not (sigma > 0 and math.isfinite(sigma)):
+                raise ValueError(f"wks_sigma must be positive and finite, got {sigma}")
+            wks_sigma = sigma
         self.hks, self.wks, self.wks_sigma = hks, wks, wks_sigma
 
     def forward(self, evals: Tensor, evecs: Tensor, mass: Tensor | None = None) -> Tensor:

@@ -2,8 +2,26 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, fields
 from typing import Any
+
+# Adam converts learning rates to the parameters' dtype: float32's largest number is the bound
+LR_MAX = 3.4e38
+
+
+def check_finite_fields(config: Any) -> None:
+    """Every float field of a config dataclass is finite (an --lr of nan or inf trained a model
+    of NaN parameters, saved without a word)."""
+    bad = {
+        f.name: getattr(config, f.name)
+        for f in fields(config)
+        if isinstance(getattr(config, f.name), float) and not math.isfinite(getattr(config, f.name))
+    }
+    if bad:
+        raise ValueError(
+            f"{', '.join(bad)} must be finite, got {', '.join(str(v) for v in bad.values())}"
+        )
 
 
 def _opt(default: Any, help: str) -> Any:
@@ -51,6 +69,7 @@ class Config:
     seed: int = _opt(0, "seeds the split, the initialisation, dropout and the batch order")
 
     def __post_init__(self) -> None:
+        check_finite_fields(self)
         positive = ("k", "hks", "width", "blocks", "epochs", "batch_size")
         bad = [name for name in positive if getattr(self, name) < 1]
         if bad:
@@ -67,7 +86,8 @@ class Config:
             )
         if not 0 <= self.test_fraction < 1:
             raise ValueError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
-        if self.lr <= 0 or self.time_lr <= 0 or self.weight_decay < 0:
+        if not (0 < self.lr < LR_MAX and 0 < self.time_lr < LR_MAX and self.weight_decay >= 0):
             raise ValueError(
-                f"need lr > 0, time_lr > 0, weight_decay >= 0, got {self.lr}, {self.time_lr}, {self.weight_decay}"
+                f"need 0 < lr, time_lr < {LR_MAX:.3g} and weight_decay >= 0, got {self.lr}, "
+                f"{self.time_lr}, {self.weight_decay}"
             )

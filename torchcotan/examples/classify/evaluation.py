@@ -107,6 +107,13 @@ def _not_trained_on(
     return kept, excluded, copies
 
 
+def nothing_evaluated(failures: dict[str, str]) -> str:
+    """The message where no mesh of an evaluation could be read (an accuracy of 0 / 0)."""
+    listed = "; ".join(f"{f}: {why}" for f, why in list(failures.items())[:10])
+    more = f" (and {len(failures) - 10} more)" if len(failures) > 10 else ""
+    return f"no mesh could be evaluated: all {len(failures)} failed: {listed}{more}"
+
+
 def evaluate(
     data_dir: str | Path,
     model: str | Path | dict[str, Any] = "model.pt",
@@ -155,7 +162,9 @@ def evaluate(
         t0 = time.perf_counter()
         samples, failures = prepare(entries, data_dir, config, cache_dir, progress)
         operators_s = time.perf_counter() - t0
-        preds = predict(net, samples, ckpt["feature_mean"], ckpt["feature_std"]) if samples else []
+        if not samples:
+            raise ValueError(nothing_evaluated(failures))
+        preds = predict(net, samples, ckpt["feature_mean"], ckpt["feature_std"])
     index = {c: i for i, c in enumerate(names)}
     confusion = torch.zeros(len(names), len(names), dtype=torch.int64)
     predictions = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
@@ -19,6 +20,16 @@ from .preprocess import Sample, prepare, usable_cache_dir
 from .runtime import check_output_path, progress_bar, read_model_file, torch_threads
 
 FORMAT = "torchcotan-classify-1"
+
+
+def check_converging(loss: float, epoch: int) -> None:
+    """A NaN or Inf epoch loss (a learning rate far too large) stops training with a word,
+    before a model of NaN parameters is saved."""
+    if not math.isfinite(loss):
+        raise ValueError(
+            f"training diverged in epoch {epoch} (mean loss {loss}): lower --lr and check the "
+            "inputs"
+        )
 
 
 def _batches(samples: Sequence[Sample], size: int, gen: torch.Generator) -> list[list[Sample]]:
@@ -78,6 +89,7 @@ def fit(
             total_loss += loss.item() * len(batch)
             correct += int((logits.argmax(1) == target).sum())
         sched.step()
+        check_converging(total_loss / len(samples), len(history) + 1)
         history.append({"loss": total_loss / len(samples), "accuracy": correct / len(samples)})
     model.eval()
     return model, mean, std, history

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from ..classify.config import LR_MAX, check_finite_fields
+
 
 def _opt(default: Any, help: str) -> Any:
     return field(default=default, metadata={"help": help})
@@ -50,6 +52,7 @@ class SegConfig:
     seed: int = _opt(0, "seeds the split, the initialisation, dropout and the batch order")
 
     def __post_init__(self) -> None:
+        check_finite_fields(self)
         positive = ("k", "hks", "width", "blocks", "epochs", "batch_size")
         bad = [name for name in positive if getattr(self, name) < 1]
         if bad:
@@ -68,5 +71,5 @@ class SegConfig:
             )
         if not 0 <= self.test_fraction < 1:
             raise ValueError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
-        if self.lr <= 0:
-            raise ValueError(f"lr must be > 0, got {self.lr}")
+        if not 0 < self.lr < LR_MAX:
+            raise ValueError(f"lr must be > 0 and below {LR_MAX:.3g}, got {self.lr}")

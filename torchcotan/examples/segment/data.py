@@ -32,13 +32,22 @@ def read_parts(seg_dir: str | Path, parts: str | Path = "parts.csv") -> dict[str
     if missing:
         raise ValueError(f"{str(path)!r} lacks the columns {sorted(missing)}")
     for line, row in enumerate(reader, start=2):
+        short = [c for c in ("category", "part", "name") if row.get(c) is None]
+        if short:
+            raise ValueError(f"{str(path)!r} line {line}: the row has no {', '.join(short)}")
         try:
             part = int(row["part"])
         except ValueError:
             raise ValueError(
                 f"{str(path)!r} line {line}: part must be an integer, got {row['part']!r}"
             ) from None
-        names.setdefault(row["category"].strip(), {})[part] = row["name"].strip()
+        table = names.setdefault(row["category"].strip(), {})
+        if part in table:
+            raise ValueError(
+                f"{str(path)!r} line {line}: part {part} of {row['category'].strip()!r} is listed "
+                f"twice ({table[part]!r}, then {row['name'].strip()!r})"
+            )
+        table[part] = row["name"].strip()
     out = {}
     for category, table in names.items():
         if sorted(table) != list(range(len(table))):
@@ -66,10 +75,17 @@ def read_face_labels(path: str | Path, num_faces: int, num_parts: int) -> Tensor
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"label file not found: {str(p)!r}")
+    lines = p.read_text().splitlines()
+    while lines and not lines[-1].strip():  # trailing blank lines
+        lines.pop()
     try:
-        values = [int(tok) for tok in p.read_text().split()]
+        values = [int(line) for line in lines]  # int() takes the surrounding blanks
     except ValueError:
-        raise ValueError(f"{str(p)!r} must hold one integer part id per line") from None
+        bad = next(i for i, line in enumerate(lines, 1) if not _is_int(line))
+        raise ValueError(
+            f"{str(p)!r} must hold one integer part id per line, got {lines[bad - 1].strip()!r} "
+            f"on line {bad}"
+        ) from None
     if len(values) != num_faces:
         raise ValueError(f"{str(p)!r} holds {len(values)} labels for a mesh of {num_faces} faces")
     labels = torch.tensor(values, dtype=torch.int64)
@@ -79,3 +95,11 @@ def read_face_labels(path: str | Path, num_faces: int, num_parts: int) -> Tensor
             f"expected 0..{num_parts - 1}"
         )
     return labels
+
+
+def _is_int(text: str) -> bool:
+    try:
+        int(text)
+    except ValueError:
+        return False
+    return True

@@ -10,6 +10,7 @@ from typing import Any
 import torch
 
 from ..classify.data import file_digest, read_labels
+from ..classify.evaluation import nothing_evaluated
 from ..classify.preprocess import usable_cache_dir
 from ..classify.runtime import torch_threads
 from .preprocess import SegSample, prepare
@@ -88,6 +89,14 @@ def evaluate(
     entries = read_labels(
         data_dir, labels, categories=categories, max_per_category=max_per_category
     )
+    # models saved before the key: every category of their parts file has a head
+    trained_on = ckpt.get("trained_categories", sorted(parts))
+    unknown = sorted({e.category for e in entries} - set(trained_on))
+    if unknown:
+        raise ValueError(
+            f"categories {unknown} of the labels file were not trained by the model, which was "
+            f"trained on {trained_on} (pass --categories to evaluate those)"
+        )
     excluded: list[str] = []
     if not include_all:
         trained = set(ckpt["train_digests"].values())
@@ -104,6 +113,8 @@ def evaluate(
         samples, failures = prepare(
             entries, data_dir, seg_dir, parts, config, usable_cache_dir(cache, use_cache), progress
         )
+        if not samples:
+            raise ValueError(nothing_evaluated(failures))
         result = SegEvalResult({}, excluded, failures)
         for s in samples:
             pred = predict_faces(net, s, ckpt["feature_mean"], ckpt["feature_std"])

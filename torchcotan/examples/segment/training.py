@@ -15,6 +15,7 @@ from torch import Tensor
 from ..classify.data import file_digest, read_labels, split_per_category
 from ..classify.preprocess import usable_cache_dir
 from ..classify.runtime import check_output_path, progress_bar, read_model_file, torch_threads
+from ..classify.training import check_converging
 from .config import SegConfig
 from .data import read_parts
 from .model import PartSegmenter
@@ -80,6 +81,7 @@ def fit(
             opt.step()
             total += float(loss.detach()) * len(batch)
         sched.step()
+        check_converging(total / len(samples), len(history) + 1)
         history.append(total / len(samples))
     model.eval()
     return model, mean, std, history
@@ -157,6 +159,7 @@ def train(
         "format": FORMAT,
         "config": asdict(config),
         "parts": parts,
+        "trained_categories": sorted({s.category for s in samples}),
         "in_features": int(samples[0].features.shape[1]),
         "state_dict": model.state_dict(),
         "feature_mean": mean,

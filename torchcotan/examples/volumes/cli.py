@@ -115,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows = tetrahedralize_dataset(
             args.src_dir, args.out_dir, args.labels, args.seg, args.workers, meshers, on_outcome=say
         )
-    except (FileNotFoundError, ModuleNotFoundError, ValueError) as err:
+    except (OSError, ModuleNotFoundError, ValueError) as err:  # OSError: FileExistsError too
         print(f"volumes: {err}", file=sys.stderr)
         return 2
     failed = [r for r in rows if r.status != "ok"]

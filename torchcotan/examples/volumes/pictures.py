@@ -11,7 +11,7 @@ import numpy as np
 from torch import Tensor
 
 from torchcotan.io import load_mesh
-from torchcotan.render import plot_field, surface
+from torchcotan.render import check_picture_path, plot_field, surface
 
 from ..classify.data import read_labels
 from ..classify.preprocess import usable_cache_dir
@@ -164,6 +164,7 @@ def picture_of_model(
     Raises:
         ValueError: the file is not in the labels file or cannot be prepared.
     """
+    out_path = check_picture_path(out, "--out")
     net, ckpt, config = load_model(model)
     name = file or (ckpt["split"]["test"] or [None])[0]
     if name is None:
@@ -200,7 +201,6 @@ def picture_of_model(
         azim=azim,
         title=f"{name} ({sample.category}, {held}), cut {cut}",
     )
-    out_path = Path(out)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_path, dpi=150)
     return out_path
