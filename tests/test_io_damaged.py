@@ -398,3 +398,19 @@ def test_utf16_text_with_a_byte_order_mark_is_read(tmp_path: Path, encoding: str
     path.write_bytes(data if encoding == "utf-16" else b"\xfe\xff" + data)
     verts, faces = load_mesh(path)  # refused as binary before
     assert verts.shape == (3, 3) and faces.tolist() == [[0, 1, 2]]
+
+
+def test_ascii_stl_cut_short_is_said(tmp_path: Path) -> None:
+    """Two whole facets and a third cut off were refused as "an empty mesh (no faces)"."""
+    facet = "facet normal 0 0 1\n outer loop\n  vertex {0} 0 0\n  vertex {1} 0 0\n  vertex {0} 1 0\n endloop\nendfacet\n"
+    whole = "solid t\n" + facet.format(0, 1) + facet.format(1, 2)
+    (tmp_path / "whole.stl").write_text(whole + "endsolid t\n")
+    verts, faces = load_mesh(tmp_path / "whole.stl")
+    assert faces.shape == (2, 3) and verts.shape == (5, 3)
+    (tmp_path / "cut.stl").write_text(
+        whole + "facet normal 0 0 1\n outer loop\n  vertex 5 0 0\n  ver"
+    )
+    with pytest.raises(
+        ValueError, match=r"ASCII STL cut short or malformed: 3 facets, 2 'endfacet'"
+    ):
+        load_mesh(tmp_path / "cut.stl")

@@ -459,6 +459,15 @@ def _check_stl(p: Path) -> None:
     if len(head) == 84 and size == 84 + 50 * struct.unpack("<I", head[80:84])[0]:
         return
     if head.lstrip()[:5].lower() == b"solid":
+        text = p.read_bytes().lower()
+        facets, ends = len(re.findall(rb"\bfacet\s+normal\b", text)), text.count(b"endfacet")
+        corners = len(re.findall(rb"\bvertex\b", text))
+        if facets != ends or corners != 3 * facets:  # trimesh keeps the whole facets only
+            raise _cannot_parse(
+                p,
+                f"an ASCII STL cut short or malformed: {facets} facets, {ends} 'endfacet', "
+                f"{corners} vertices (3 per facet)",
+            )
         return
     raise _cannot_parse(
         p,
