@@ -394,6 +394,19 @@ def test_bad_mesh_is_reported_and_skipped(shapes: Path, tmp_path: Path) -> None:
         "no area" in evaluated.failures["broken.off"]
         or "positive area" in evaluated.failures["broken.off"]
     )
+    only_bad = data / "only_bad.csv"  # every listed mesh fails: "accuracy: 0/0 = nan%" before
+    _write_labels(
+        only_bad, [("broken.off", "sphere"), ("garbage.off", "torus")], ("file", "category")
+    )
+    with pytest.raises(ValueError, match=r"no mesh could be evaluated: all 2 failed: broken.off"):
+        classify.evaluate(
+            data,
+            result.checkpoint,
+            labels=only_bad,
+            include_all=True,
+            use_cache=False,
+            progress=False,
+        )
 
 
 # ----------------------------------------------------------------------------- real data

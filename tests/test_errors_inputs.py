@@ -17,7 +17,7 @@ from conftest import kuhn_mesh, load
 import torchcotan as tc
 from torchcotan.cli import main
 from torchcotan.functional.robust import intrinsic_delaunay
-from torchcotan.io import save_mesh
+from torchcotan.io import load_mesh, save_mesh
 from torchcotan.quality import mesh_report
 
 DATA = Path(__file__).parent / "data"
@@ -243,7 +243,13 @@ def test_save_mesh_refuses_what_its_formats_cannot_hold(tmp_path: Path) -> None:
     for suffix in (".off", ".obj", ".ply", ".stl"):
         with pytest.raises(ValueError, match=rf"{suffix} files hold at most 3 coordinates"):
             save_mesh(tmp_path / f"x{suffix}", V, F)
-    save_mesh(tmp_path / "x.vtu", V, F)  # formats with m > 3 keep them
+    for suffix in (".vtk", ".msh"):  # written unreadable (m = 4) or read back as 3 (m = 1)
+        for m in (1, 4):
+            with pytest.raises(ValueError, match=rf"{suffix} files hold 2 or 3 coordinates"):
+                save_mesh(tmp_path / f"x{suffix}", V[:, :m], F)
+    for suffix in (".vtu", ".mesh", ".inp"):  # formats with m > 3 keep them
+        save_mesh(tmp_path / f"x{suffix}", V, F)
+        assert load_mesh(tmp_path / f"x{suffix}")[0].shape == (3, 4)
     h = torch.ones(3)
     with pytest.raises(TypeError, match=r"fields must be a mapping .*got list"):
         save_mesh(tmp_path / "f.vtu", V, F, fields=[h])  # type: ignore[arg-type]
@@ -295,11 +301,11 @@ def test_layer_settings_picture_paths_and_feature_arguments(tmp_path: Path) -> N
                 str(tmp_path / "vp"),
             ]
         )
-    assert rc == 2 and "--out must end in a picture format's suffix" in err.getvalue()
+    assert rc == 2 and "out must end in a picture format's suffix" in err.getvalue()
     out, spot = tmp_path / "features", Path(tc.__file__).parent / "data" / "spot.obj"
     (result,) = features_to_files(str(spot), out, k=8, hks=2, wks=0, progress=False)
     assert result.error is None and (out / "spot.npz").is_file()
-    with pytest.raises(TypeError, match=r"workers must be ints, got '2'"):
+    with pytest.raises(TypeError, match=r"must each be an int, got workers='2'"):
         features_to_files([spot], out, workers="2")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"need k >= 1"):
         features_to_files([spot], out, k=0)

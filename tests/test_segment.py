@@ -427,6 +427,11 @@ def test_settings_and_part_tables_are_checked(data: Path, tmp_path: Path) -> Non
         (tmp_path / "parts.csv").write_text("category,part,name\n" + body)
         with pytest.raises(ValueError, match=message):
             read_parts(tmp_path)
+    (tmp_path / "parts.csv").write_text("category,part,name\ncup,0,left,arm\n")
+    with pytest.raises(ValueError, match=r"line 2: the row has more fields .*\['arm'\]"):
+        read_parts(tmp_path)
+    (tmp_path / "bom.seg").write_bytes(b"\xef\xbb\xbf0\r\n1\r\n2 \r\n\r\n")  # BOM, CRLF
+    assert read_face_labels(tmp_path / "bom.seg", 3, 3).tolist() == [0, 1, 2]
     (tmp_path / "b.seg").write_text("0\n1 2\n")
     with pytest.raises(ValueError, match=r"one integer part id per line, got '1 2' on line 2"):
         read_face_labels(tmp_path / "b.seg", 3, 3)

@@ -19,7 +19,10 @@ def differentiable_once(backward: Callable[..., Any]) -> Callable[..., Any]:
     layer's weights, the positions) is silently dropped: ``autograd.grad`` of a gradient
     penalty with respect to the parameters came out wrong (-110.6 against -111.7 by finite
     differences) without a word. A backward runs with grad mode on exactly when
-    ``create_graph=True``, and is refused then."""
+    ``create_graph=True``, and is refused then, eagerly: also where the second derivative would
+    not pass through it (a penalty on another layer's gradient alone), the price of never
+    returning a dropped term (a lazy error node would have to see every tensor the backward
+    depends on, saved or not)."""
     inner = once_differentiable(backward)
 
     @functools.wraps(backward)
@@ -28,7 +31,8 @@ def differentiable_once(backward: Callable[..., Any]) -> Callable[..., Any]:
             raise RuntimeError(
                 f"{backward.__qualname__.split('.')[0]} has a hand-written backward, "
                 "differentiable once: create_graph=True (a gradient penalty, a Hessian, "
-                "gradgradcheck) cannot differentiate it; the layers take fused=False for torch's "
+                "gradgradcheck, MAML; torch.autograd.functional's jvp, hvp and hessian set it "
+                "themselves) cannot differentiate it; the layers take fused=False for torch's "
                 "autograd graph (double backward without gradient features, implicit diffusion "
                 "or sparse solves)"
             )

@@ -235,7 +235,7 @@ def _worker(path: Path, out_dir: Path, options: dict[str, Any]) -> FeatureResult
 
 
 def features_to_files(
-    paths: Sequence[Path],
+    paths: Sequence[str | os.PathLike[str]] | str | os.PathLike[str],
     out_dir: str | os.PathLike[str],
     *,
     k: int = 128,
@@ -251,7 +251,7 @@ def features_to_files(
     """Write ``OUT/<stem>.npz`` for each mesh file and ``OUT/summary.csv`` (one row per file).
 
     Args:
-        paths: mesh files (stems must be distinct: they name the outputs).
+        paths: mesh files, or one (stems must be distinct: they name the outputs).
         out_dir: created if missing.
         k, hks, wks, scale_invariant, cache_dir, robust: as for ``mesh_features``.
         workers: processes; 1 works in this process, more spawn a pool (one torch thread each).
@@ -277,9 +277,8 @@ def features_to_files(
         if counts[name] is None
     }
     if wrong:
-        raise TypeError(
-            f"{', '.join(wrong)} must be ints, got {', '.join(map(repr, wrong.values()))}"
-        )
+        said = ", ".join(f"{name}={given!r}" for name, given in wrong.items())
+        raise TypeError(f"k, hks, wks and workers must each be an int, got {said}")
     k, hks, wks, workers = (int(v) for v in counts.values())  # type: ignore[arg-type]
     if k < 1 or hks < 0 or wks < 0 or hks + wks == 0:
         raise ValueError(

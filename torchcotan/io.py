@@ -534,6 +534,7 @@ def _need_h5py(doing: str) -> None:
 
 
 _TRIANGLE_ONLY = {".off", ".stl", ".ply", ".obj"}  # surface formats: no lines or tets
+_TWO_OR_THREE_D = {".vtk", ".msh"}  # m = 1 or m > 3: files meshio cannot read back
 
 
 def save_mesh(
@@ -625,7 +626,12 @@ def save_mesh(
     if v.shape[1] > 3 and suffix in _TRIANGLE_ONLY:
         raise ValueError(
             f"{suffix} files hold at most 3 coordinates per vertex, got verts of shape "
-            f"{v.shape} (m = {v.shape[1]}): write them to one of .vtu, .vtk or .mesh"
+            f"{v.shape} (m = {v.shape[1]}): write them to one of .vtu, .mesh or .inp"
+        )
+    if v.shape[1] not in (2, 3) and suffix in _TWO_OR_THREE_D:  # meshio writes unreadable ones
+        raise ValueError(
+            f"{suffix} files hold 2 or 3 coordinates per vertex, got verts of shape {v.shape} "
+            f"(m = {v.shape[1]}): write them to one of .vtu, .mesh or .inp"
         )
     if v.shape[1] < 3 and p.suffix.lower() in {".ply", ".obj", ".off", ".stl"}:
         v = np.concatenate([v, np.zeros((v.shape[0], 3 - v.shape[1]))], axis=1)

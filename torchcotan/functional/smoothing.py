@@ -145,9 +145,10 @@ def laplacian_smoothing(
     t = default_step(mesh, verts, method, operators) if step is None else step
     mask = _pinned_mask(mesh, pinned, verts.device)
     x = field
+    scale = _system_scale(M) if method == "implicit" else 1.0
     for _ in range(iterations):
         if method == "implicit":
-            new = _implicit_step(mesh, L, M, x, t, mask)
+            new = _implicit_step(mesh, L, M, x, t, mask, scale)
         elif method == "explicit":
             new = x - t * _divide(mesh.pattern.matvec(L, x), M)
         else:
@@ -158,6 +159,7 @@ def laplacian_smoothing(
         x = new if mask is None else torch.where(mask[:, None], field, new)
         if rebuild:
             L, M = mesh.operator_values(x)
+            scale = _system_scale(M) if method == "implicit" else 1.0
     if shape is not None:
         B, V, C = shape
         return x.reshape(V, B, C).permute(1, 0, 2)
@@ -184,15 +186,25 @@ def _divide(y: Tensor, d: Tensor) -> Tensor:
     return torch.where(safe[:, None], y / torch.where(safe, d, 1.0)[:, None], 0.0)
 
 
+def _system_scale(M: Tensor) -> float:
+    """A power of two near 1 / max M: both sides of ``(M + t L) x_new = M x`` are scaled by it
+    (exactly), since M x overflows float32 for a mesh spanning 1e15 (masses of 1e30 times
+    coordinates of 1e15) though x_new does not."""
+    top = float(M.detach().max()) if M.numel() else 0.0
+    return 2.0 ** -math.floor(math.log2(top)) if top > 0 and math.isfinite(top) else 1.0
+
+
 def _implicit_step(
-    mesh: SimplexMesh, L: Tensor, M: Tensor, x: Tensor, t: float | Tensor, mask: Tensor | None
+    mesh: SimplexMesh,
+    L: Tensor,
+    M: Tensor,
+    x: Tensor,
+    t: float | Tensor,
+    mask: Tensor | None,
+    scale: float = 1.0,
 ) -> Tensor:
     pattern = mesh.pattern
-    # both sides scaled by a power of two near 1 / max M (exact): M x overflows float32 for a
-    # mesh spanning 1e15 (masses of 1e30 times coordinates of 1e15) though x_new does not
-    top = float(M.detach().max()) if M.numel() else 0.0
-    if top > 0 and math.isfinite(top):
-        scale = 2.0 ** -math.floor(math.log2(top))
+    if scale != 1.0:
         L, M = L * scale, M * scale
     isolated = (M <= 0) & (pattern.diagonal(L) == 0)  # no simplex: the row of M + t L is zero
     values = pattern.add_diagonal(t * L, M + isolated.to(M.dtype))

@@ -35,6 +35,11 @@ def read_parts(seg_dir: str | Path, parts: str | Path = "parts.csv") -> dict[str
         short = [c for c in ("category", "part", "name") if row.get(c) is None]
         if short:
             raise ValueError(f"{str(path)!r} line {line}: the row has no {', '.join(short)}")
+        if row.get(None):  # DictReader's key for extra fields
+            raise ValueError(
+                f"{str(path)!r} line {line}: the row has more fields than category,part,name: "
+                f"{row[None]}"
+            )
         try:
             part = int(row["part"])
         except ValueError:
@@ -75,7 +80,10 @@ def read_face_labels(path: str | Path, num_faces: int, num_parts: int) -> Tensor
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"label file not found: {str(p)!r}")
-    lines = p.read_text().splitlines()
+    try:
+        lines = p.read_bytes().decode("utf-8-sig").splitlines()
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{str(p)!r} is not UTF-8 text ({err})") from None
     while lines and not lines[-1].strip():  # trailing blank lines
         lines.pop()
     try:

@@ -82,20 +82,24 @@ def evaluate(
     (recognised by file content; ``include_all`` evaluates all of them).
 
     Raises:
-        ValueError: nothing is left to evaluate.
+        ValueError: nothing is left to evaluate, no mesh could be read, or the labels file has
+            categories the model was not trained on.
     """
     net, ckpt, config = load_model(model)
     parts: dict[str, list[str]] = ckpt["parts"]
     entries = read_labels(
         data_dir, labels, categories=categories, max_per_category=max_per_category
     )
-    # models saved before the key: every category of their parts file has a head
-    trained_on = ckpt.get("trained_categories", sorted(parts))
-    unknown = sorted({e.category for e in entries} - set(trained_on))
+    trained_on = ckpt.get("trained_categories")
+    if trained_on is None:  # models saved before the key: their split's training files say
+        train_files = set(ckpt["split"]["train"])
+        trained_on = sorted({e.category for e in entries if e.file in train_files}) or None
+    unknown = sorted({e.category for e in entries} - set(trained_on or parts))
     if unknown:
         raise ValueError(
             f"categories {unknown} of the labels file were not trained by the model, which was "
-            f"trained on {trained_on} (pass --categories to evaluate those)"
+            f"trained on {trained_on}: evaluate those only (categories={trained_on!r}, "
+            f"--categories {','.join(trained_on or [])})"
         )
     excluded: list[str] = []
     if not include_all:

@@ -164,7 +164,7 @@ def picture_of_model(
     Raises:
         ValueError: the file is not in the labels file or cannot be prepared.
     """
-    out_path = check_picture_path(out, "--out")
+    out_path = check_picture_path(out)
     net, ckpt, config = load_model(model)
     name = file or (ckpt["split"]["test"] or [None])[0]
     if name is None:
