@@ -309,3 +309,69 @@ def test_layer_settings_picture_paths_and_feature_arguments(tmp_path: Path) -> N
         features_to_files([spot], out, workers="2")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"need k >= 1"):
         features_to_files([spot], out, k=0)
+
+
+def test_pictures_cleaning_and_regularizer_arguments(
+    tri3: tuple[torch.Tensor, torch.Tensor],
+) -> None:
+    """Third review: surface took out-of-range and negative indices (wrapped: wrong faces),
+    crashed in einsum for tets in R^2; weyl_eigenvalues divided by zero at n = 0 and refused
+    np.float32(1.0) as "not a positive number"; uniform_laplacian ignored num_verts beside a
+    SimplexMesh; clean_mesh named rel_volume for its own settings; non-bool flags passed."""
+    from torchcotan.cleaning import clean_mesh
+    from torchcotan.render import (
+        colour_limits,
+        field_values,
+        render_figure,
+        surface,
+        weyl_eigenvalues,
+    )
+
+    verts, faces = tri3
+    V = torch.tensor([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1.0]], dtype=torch.float64)
+    tet = torch.tensor([[0, 1, 2, 3]])
+    for bad in (torch.tensor([[0, 1, 2, -1]]), torch.tensor([[0, 1, 2, 30]]), tet[:, :3] + 10):
+        with pytest.raises(ValueError, match=r"simplices"):
+            surface(V, bad)
+    with pytest.raises(ValueError, match=r"3-simplices need vertices in R\^3"):
+        surface(V[:, :2], tet)
+    with pytest.raises(TypeError, match=r"cut must be a string"):
+        surface(V, tet, cut=0.5)  # type: ignore[arg-type]
+    assert surface(V, tet).shape == (4, 3)
+    with pytest.raises(ValueError, match=r"need count >= 0 and n >= 1"):
+        weyl_eigenvalues(5, 1.0, 0)
+    with pytest.raises(TypeError, match=r"boundary must be a number"):
+        weyl_eigenvalues(5, 1.0, 2, None)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"count must be an int"):
+        weyl_eigenvalues(2.5, 1.0, 2)  # type: ignore[arg-type]
+    np.testing.assert_allclose(weyl_eigenvalues(5, np.float32(1.0), 2), weyl_eigenvalues(5, 1.0, 2))
+    with pytest.raises(TypeError, match=r"field must be a string"):
+        field_values(5, verts, faces)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"field 'x' takes no index"):
+        field_values("x:3", verts, faces)
+    with pytest.raises(TypeError, match=r"percentiles must be a pair"):
+        colour_limits(np.arange(5.0), 5)  # type: ignore[arg-type]
+    fig = render_figure(verts.numpy(), faces.numpy(), field="x", spectrum=False)  # numpy too
+    assert fig.axes
+    mesh = tc.SimplexMesh(faces)
+    with pytest.raises(ValueError, match=r"num_verts is 3 but the SimplexMesh has"):
+        tc.uniform_laplacian(mesh, 3)
+    with pytest.raises(TypeError, match=r"small_simplices must be a float, got NoneType"):
+        clean_mesh(verts, faces, small_simplices=None)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"small_pieces must be finite and >= 0, got -1"):
+        clean_mesh(verts, faces, small_pieces=-1)
+    with pytest.raises(TypeError, match=r"duplicates must be a bool, got 'no'"):
+        clean_mesh(verts, faces, duplicates="no")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"rebuild must be a bool"):
+        tc.laplacian_smoothing(verts, faces, rebuild="yes")  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"mesh must be a SimplexMesh or None, got int"):
+        mesh_report(verts, faces, mesh=5)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match=r"verts must be a torch.Tensor \(V, m\), got list"):
+        mesh_report([[0.0]], faces)  # type: ignore[arg-type]
+    packed = tc.pack([(verts, faces), (verts, faces)])
+    with pytest.raises(TypeError, match=r"vert_to_mesh must be an integer tensor \(V,\), got list"):
+        tc.laplacian_smoothing_loss(
+            packed.verts,
+            packed.simplices,
+            vert_to_mesh=packed.vert_to_mesh.tolist(),  # type: ignore[arg-type]
+        )

@@ -39,13 +39,13 @@ def _check_mesh(verts: Tensor, simplices: Tensor) -> Tensor:
     return simplices
 
 
-def _check_fraction(rel_volume: float) -> float:
+def _check_fraction(rel_volume: float, name: str = "rel_volume") -> float:
     value = as_real(rel_volume)
     if value is None:
-        raise TypeError(f"rel_volume must be a float, got {type(rel_volume).__name__}")
+        raise TypeError(f"{name} must be a float, got {type(rel_volume).__name__}")
     rel_volume = value
     if not (math.isfinite(rel_volume) and rel_volume >= 0):
-        raise ValueError(f"rel_volume must be finite and >= 0, got {rel_volume}")
+        raise ValueError(f"{name} must be finite and >= 0, got {rel_volume}")
     return float(rel_volume)
 
 
@@ -205,6 +205,10 @@ def clean_mesh(
         ValueError: nothing of positive volume is left.
     """
     simplices = _check_mesh(verts, simplices)
+    small_simplices = _check_fraction(small_simplices, "small_simplices")
+    small_pieces = _check_fraction(small_pieces, "small_pieces")
+    if not isinstance(duplicates, bool):
+        raise TypeError(f"duplicates must be a bool, got {duplicates!r}")
     keep = torch.ones(simplices.shape[0], dtype=torch.bool, device=simplices.device)
     kept = simplices
     steps = []

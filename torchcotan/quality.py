@@ -90,9 +90,12 @@ def mesh_report(verts: Tensor, simplices: Tensor, mesh: SimplexMesh | None = Non
 
     Shape: verts (V, m) (one mesh), simplices (S, n + 1); ``mesh``, if given, is
     ``SimplexMesh(simplices, V)`` built beforehand (its simplices must be these)."""
-    if not isinstance(verts, Tensor) or verts.ndim != 2:
-        got = tuple(verts.shape) if isinstance(verts, Tensor) else type(verts).__name__
-        raise ValueError(f"verts must be one mesh's positions (V, m), got {got}")
+    if not isinstance(verts, Tensor):
+        raise TypeError(f"verts must be a torch.Tensor (V, m), got {type(verts).__name__}")
+    if verts.ndim != 2:
+        raise ValueError(f"verts must be one mesh's positions (V, m), got {tuple(verts.shape)}")
+    if mesh is not None and not isinstance(mesh, SimplexMesh):
+        raise TypeError(f"mesh must be a SimplexMesh or None, got {type(mesh).__name__}")
     if mesh is None:
         mesh = SimplexMesh(simplices, verts.shape[0])
     elif not isinstance(simplices, Tensor) or not torch.equal(

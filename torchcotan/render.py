@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from ._checks import check_real
+from ._checks import as_int, check_int, check_real, check_simplices
 from .topology import boundary_facets, simplex_facets
 
 FIELDS = ("hks:I", "wks:I", "evec:I", "mean-curvature", "mass", "x", "y", "z")
@@ -63,10 +63,18 @@ def surface(
             0.5): keep the tets whose centroid lies below that fraction of the bounding box along
             the axis, and draw the boundary of what is kept (the interior shows on the cut).
     """
-    v, s = _np(verts), np.asarray(_np(simplices), dtype=np.int64)
-    n = s.shape[1] - 1
+    v = _np(verts)
     if v.ndim != 2 or v.shape[1] not in (2, 3):
         raise ValueError(f"pictures need vertices in R^2 or R^3, got shape {v.shape}")
+    given = simplices if isinstance(simplices, Tensor) else torch.as_tensor(np.asarray(simplices))
+    s = check_simplices(given, v.shape[0]).cpu().numpy()  # integers in [0, V), (S, n + 1)
+    n = s.shape[1] - 1
+    if n > v.shape[1]:
+        raise ValueError(
+            f"{n}-simplices need vertices in R^{n} or more, got verts of shape {v.shape}"
+        )
+    if cut is not None and not isinstance(cut, str):
+        raise TypeError(f"cut must be a string like 'z:0.5', got {type(cut).__name__}")
     if n == 2:
         if cut is not None:
             raise ValueError("cut applies to tetrahedral meshes; this is a triangle surface")
@@ -110,7 +118,11 @@ def field_values(
     from .functional.signatures import heat_kernel_signature, wave_kernel_signature
     from .simplex_mesh import SimplexMesh
 
+    if not isinstance(spec, str):
+        raise TypeError(f"field must be a string, one of {FIELDS}, got {type(spec).__name__}")
     name, _, index = spec.partition(":")
+    if name in ("x", "y", "z", "mass", "mean-curvature") and index:
+        raise ValueError(f"field {name!r} takes no index, got {spec!r}")
     if name in ("x", "y", "z"):
         axis = "xyz".index(name)
         if axis >= verts.shape[1]:
@@ -149,7 +161,12 @@ def colour_limits(
     ``(low, high)`` those percentiles (robust to a few outliers); ``symmetric`` widens the range
     to ``(-a, a)`` around zero. (0, 1) when no value is finite."""
     if percentiles is not None:
-        low, high = percentiles
+        try:
+            low, high = (float(p) for p in percentiles)
+        except (TypeError, ValueError):
+            raise TypeError(
+                f"percentiles must be a pair (low, high) of numbers, got {percentiles!r}"
+            ) from None
         if not 0 <= low < high <= 100:
             raise ValueError(
                 f"percentiles must be (low, high) with 0 <= low < high <= 100, got {percentiles}"
@@ -261,7 +278,11 @@ def weyl_eigenvalues(count: int, volume: float, n: int, boundary: float = 0.0) -
     boundary (0: the first term alone, ``lambda_k = 4 pi^2 (k / (omega_n vol))^(2/n)``). N is
     increasing, so the root is found by bisection between 0 and the one-term value.
     """
-    if not (isinstance(volume, (int, float)) and volume > 0 and math.isfinite(volume)):
+    count, n = check_int(count, "count"), check_int(n, "n")
+    volume, boundary = check_real(volume, "volume"), check_real(boundary, "boundary")
+    if count < 0 or n < 1:
+        raise ValueError(f"need count >= 0 and n >= 1, got count={count}, n={n}")
+    if not (volume > 0 and math.isfinite(volume)):
         raise ValueError(f"volume must be a positive number, got {volume}")
     if boundary < 0 or not math.isfinite(boundary):
         raise ValueError(f"boundary must be a number >= 0, got {boundary}")
@@ -350,6 +371,14 @@ def render_figure(
     from .features import mesh_operators
     from .simplex_mesh import SimplexMesh
 
+    if not isinstance(field, str):
+        raise TypeError(f"field must be a string, one of {FIELDS}, got {type(field).__name__}")
+    # numpy arrays as surface takes them; the operators need tensors
+    verts = torch.as_tensor(verts) if isinstance(verts, np.ndarray) else verts
+    simplices = torch.as_tensor(simplices) if isinstance(simplices, np.ndarray) else simplices
+    if not isinstance(verts, Tensor) or not verts.is_floating_point():
+        got = verts.dtype if isinstance(verts, Tensor) else type(verts).__name__
+        raise TypeError(f"verts must be a floating point tensor or array (V, m), got {got}")
     elev, azim = check_real(elev, "elev"), check_real(azim, "azim")
     for name_, angle in (("elev", elev), ("azim", azim)):
         if not math.isfinite(angle):
@@ -405,7 +434,10 @@ def render(
     """Write ``render_figure(verts, simplices, **options)`` to ``out`` at ``dpi`` (its folder must
     exist; the CLI creates it). The suffix picks the format (.png, .pdf, .svg, ...)."""
     path = check_picture_path(out)
-    render_figure(verts, simplices, **options).savefig(path, dpi=dpi)
+    dots = as_int(dpi)
+    if dots is None or dots < 1:
+        raise ValueError(f"dpi must be a positive int, got {dpi!r}")
+    render_figure(verts, simplices, **options).savefig(path, dpi=dots)
 
 
 def check_picture_path(out: str | os.PathLike[str], name: str = "out") -> Path:

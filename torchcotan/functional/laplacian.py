@@ -92,7 +92,13 @@ def mass_matrix(
 
 
 def _intrinsic_mesh(simplices: Simplices, num_verts: int | None) -> SimplexMesh:
-    return simplices if isinstance(simplices, SimplexMesh) else SimplexMesh(simplices, num_verts)
+    if isinstance(simplices, SimplexMesh):
+        if num_verts is not None and num_verts != simplices.num_verts:
+            raise ValueError(
+                f"num_verts is {num_verts} but the SimplexMesh has {simplices.num_verts} vertices"
+            )
+        return simplices
+    return SimplexMesh(simplices, num_verts)
 
 
 def cotan_weights_intrinsic(sq_lengths: Tensor, simplices: Simplices) -> tuple[Tensor, Tensor]:

@@ -99,6 +99,10 @@ def _mean_per_mesh(
         if acc.numel() == 0:
             return per_vertex.sum()  # 0, and differentiable
         return acc.mean().to(per_vertex.dtype)
+    if not isinstance(vert_to_mesh, Tensor):
+        raise TypeError(
+            f"vert_to_mesh must be an integer tensor (V,), got {type(vert_to_mesh).__name__}"
+        )
     if vert_to_mesh.shape != per_vertex.shape:
         raise ValueError(
             f"vert_to_mesh must have shape ({per_vertex.shape[0]},), got {tuple(vert_to_mesh.shape)}"

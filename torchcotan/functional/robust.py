@@ -331,7 +331,7 @@ def tufted_cover(
     disjoint copies of itself.
 
     Returns:
-        (faces (2F, 3) int64, edge lengths of the cover's edges (B, E'), and the cover's
+        (faces (2F, 3) int64, squared lengths of the cover's edges (B, E'), and the cover's
         halfedge arrays (twin (6F,), edge of halfedge (6F,)) for ``intrinsic_delaunay``-style
         flipping). The cover's faces 0..F-1 are the input's, F..2F-1 their reversed copies.
     """

@@ -132,6 +132,8 @@ def laplacian_smoothing(
             f"laplacian_smoothing needs at least one simplex, got simplices of shape "
             f"{tuple(mesh.simplices.shape)}"
         )
+    if not isinstance(rebuild, bool):
+        raise TypeError(f"rebuild must be a bool, got {rebuild!r}")
     if rebuild and X is not None:
         raise ValueError("rebuild=True smooths the positions themselves: pass X=None")
     L, M = operators = mesh.operator_values(verts)  # checks verts once
