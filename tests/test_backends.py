@@ -125,6 +125,10 @@ def test_backend_switch_is_scoped_and_checked() -> None:
         tc.use_backend("cuda"),
     ):
         pass
+    with pytest.raises(ValueError, match=r"backend must be one of .*got 'cuda'"):
+        tc.use_backend("cuda")  # refused when called, not only when entered
+    tc.use_backend("torch")  # not entered: nothing is set
+    assert tc.get_backend() == "auto"
     verts, faces = kuhn_mesh(2)
     with (
         tc.use_backend("numba"),

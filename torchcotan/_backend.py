@@ -50,17 +50,23 @@ def get_backend() -> str:
     return _choice.get()
 
 
-@contextlib.contextmanager
-def use_backend(name: str) -> Iterator[None]:
-    """Run the enclosed code with the kernels of one backend (this thread or task only).
+def use_backend(name: str) -> contextlib.AbstractContextManager[None]:
+    """A context manager (``with tc.use_backend("torch"): ...``) that runs the enclosed code
+    with the kernels of one backend (this thread or task only); it sets nothing until entered.
 
     ``"auto"`` (the default) uses the fused numba kernels for CPU tensors of dtype float32 or
     float64 and batched torch ops for everything else; ``"torch"`` forces the torch ops (any
     device); ``"numba"`` forces numba and fails for tensors it cannot take. Both compute the same
-    quantities with the same algorithm and are tested against each other.
+    quantities with the same algorithm and are tested against each other. An unknown name is
+    refused when called, before the ``with``.
     """
     if name not in _NAMES:
         raise ValueError(f"backend must be one of {_NAMES}, got {name!r}")
+    return _using(name)
+
+
+@contextlib.contextmanager
+def _using(name: str) -> Iterator[None]:
     token = _choice.set(name)
     try:
         yield
