@@ -22,11 +22,16 @@ def as_mesh(
     if verts.ndim not in (2, 3):
         raise ValueError(f"{name} must have shape (V, m) or (B, V, m), got {tuple(verts.shape)}")
     if isinstance(simplices, SimplexMesh):
-        if num_verts is not None and num_verts != simplices.num_verts:
-            raise ValueError(
-                f"num_verts is {num_verts} but the SimplexMesh has {simplices.num_verts} vertices"
-            )
-        return simplices
+        return given_mesh(simplices, num_verts)
     if isinstance(simplices, Tensor) and simplices.device != verts.device:
         simplices = simplices.to(verts.device)
     return SimplexMesh(simplices, verts.shape[-2] if num_verts is None else num_verts)
+
+
+def given_mesh(mesh: SimplexMesh, num_verts: int | None) -> SimplexMesh:
+    """A ``SimplexMesh`` passed as ``simplices``, which a ``num_verts`` beside it must agree with."""
+    if num_verts is not None and num_verts != mesh.num_verts:
+        raise ValueError(
+            f"num_verts is {num_verts} but the SimplexMesh has {mesh.num_verts} vertices"
+        )
+    return mesh

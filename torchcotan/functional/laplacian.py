@@ -15,7 +15,7 @@ from torch import Tensor
 
 from .._checks import check_mass_kind
 from ..simplex_mesh import SimplexMesh
-from ._mesh import as_mesh
+from ._mesh import as_mesh, given_mesh
 
 Simplices = Tensor | SimplexMesh
 
@@ -93,11 +93,7 @@ def mass_matrix(
 
 def _intrinsic_mesh(simplices: Simplices, num_verts: int | None) -> SimplexMesh:
     if isinstance(simplices, SimplexMesh):
-        if num_verts is not None and num_verts != simplices.num_verts:
-            raise ValueError(
-                f"num_verts is {num_verts} but the SimplexMesh has {simplices.num_verts} vertices"
-            )
-        return simplices
+        return given_mesh(simplices, num_verts)
     return SimplexMesh(simplices, num_verts)
 
 

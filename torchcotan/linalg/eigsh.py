@@ -180,7 +180,7 @@ def _generalized_eigsh(
     n = L.shape[0]
     notes: list[str] = []
     if choose_method(n, k) == "dense":
-        return _first_dense(L, M, k, notes)
+        return _robust_dense(L, M, k, notes, "the dense solve fails")
     first = choose_method(n, k, L.nnz / max(n, 1), null.shape[1])
     ratio = L.diagonal() / M.diagonal()
     median = float(np.median(ratio)) if n else 1.0
@@ -214,13 +214,6 @@ def _generalized_eigsh(
         notes.append("no shift factored: dense solve")
         return _checked_dense(L, M, k, notes, "no shifted matrix L - sigma M factored")
     raise _needles(ratio, median, "no shifted matrix L - sigma M could be factored")
-
-
-def _first_dense(
-    L: Any, M: Any, k: int, notes: list[str]
-) -> tuple[np.ndarray, np.ndarray, SolveInfo]:
-    """The dense solve of a small pencil (or k close to n): ``_robust_dense``."""
-    return _robust_dense(L, M, k, notes, "the dense solve fails")
 
 
 def _robust_dense(

@@ -171,11 +171,11 @@ class DiffusionNetBlock(nn.Module):
         values = ops.grad_values.to(h.dtype)
         if h.ndim == 2:
             grads = apply_vertex_gradient(ops.pattern, values, h)  # (V, d, C)
-            return self.gradient_features(grads, complex_form)
+            return self.gradient_features(grads, complex_form, check_finite=False)
         B, V, C = h.shape  # B fields on one mesh: one product for all of them
         grads = apply_vertex_gradient(ops.pattern, values, h.permute(1, 0, 2).reshape(V, B * C))
         grads = grads.reshape(V, -1, B, C).permute(2, 0, 1, 3).reshape(B * V, -1, C)
-        return self.gradient_features(grads, complex_form).reshape(B, V, C)
+        return self.gradient_features(grads, complex_form, check_finite=False).reshape(B, V, C)
 
     def extra_repr(self) -> str:
         return (
@@ -186,7 +186,11 @@ class DiffusionNetBlock(nn.Module):
 
 
 def global_pool(
-    x: Tensor, ops: Operators | PackedOperators | Sequence[Operators], mode: str = "mean"
+    x: Tensor,
+    ops: Operators | PackedOperators | Sequence[Operators],
+    mode: str = "mean",
+    *,
+    check_x: bool = True,
 ) -> Tensor:
     """Pool per-vertex features into one vector per mesh.
 
@@ -198,6 +202,8 @@ def global_pool(
 
     Args:
         x: per-vertex features, floating point.
+        check_x: check that x is finite (one host synchronisation); layers whose inputs were
+            checked pass False.
         ops: one ``Operators``; or, for a packed x, a ``PackedOperators`` or a sequence of B
             ``Operators``, one per mesh, in order.
         mode: "mean", "max" or "mean+max".
@@ -214,7 +220,8 @@ def global_pool(
         raise TypeError(f"x must be a floating point tensor (V, C), got {x.dtype}")
     if x.ndim != 2:
         raise ValueError(f"x must have shape (V, C), got {tuple(x.shape)}")
-    check_finite(x, "x")
+    if check_x:
+        check_finite(x, "x")
     if isinstance(ops, PackedOperators):
         sizes, mass, vert_to_mesh = list(ops.sizes), ops.mass, ops.vert_to_mesh
     elif isinstance(ops, (Operators, Sequence)):

@@ -149,7 +149,7 @@ class DiffusionNet(nn.Module):
                 )
             h = h[ops.simplices].mean(1)
         elif self.outputs_at == "global_mean":
-            h = global_pool(h, ops, "mean")
+            h = global_pool(h, ops, "mean", check_x=False)  # x was checked
         return h if self.last_activation is None else self.last_activation(h)
 
     def extra_repr(self) -> str:

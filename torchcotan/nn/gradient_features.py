@@ -11,14 +11,17 @@ from torch.autograd.function import FunctionCtx
 
 from .. import _backend
 from .._autograd import differentiable_once
-from .._checks import as_int, check_finite, check_floating, check_like_params
+from .._checks import as_int, check_floating, check_like_params
+from .._checks import check_finite as _check_finite
 
 
 class SpatialGradientFeatures(nn.Module):
     """``tanh`` of learned inner products between the gradients of C feature channels.
 
     Input: per-vertex gradients (V, d, C) (``torchcotan.functional.gradients``), d components
-    in per-vertex frames; output (V, C).
+    in per-vertex frames; output (V, C). ``layer(grads, complex_form, check_finite=True)``:
+    grads must be finite (one host synchronisation; callers whose inputs were checked, as the
+    DiffusionNet blocks, pass False).
 
     - ``complex_form=True`` (surfaces, d = 2, tangent frames ``(e_1, e_2)`` with
       ``e_1 x e_2 = N``): DiffusionNet's complex-linear form. With ``u_c = g_c1 + i g_c2`` and a
@@ -49,14 +52,15 @@ class SpatialGradientFeatures(nn.Module):
         self.A_re = nn.Linear(channels, channels, bias=False)
         self.A_im = nn.Linear(channels, channels, bias=False) if with_rotations else None
 
-    def forward(self, grads: Tensor, complex_form: bool) -> Tensor:
+    def forward(self, grads: Tensor, complex_form: bool, check_finite: bool = True) -> Tensor:
         check_floating(grads, "grads")
         if grads.ndim != 3 or grads.shape[-1] != self.channels:
             raise ValueError(
                 f"grads must have shape (V, d, {self.channels}), got {tuple(grads.shape)}"
             )
         check_like_params(grads, self.A_re.weight, "grads", "SpatialGradientFeatures", "layer")
-        check_finite(grads, "grads")
+        if check_finite:  # the blocks' grads come from checked features: they pass False
+            _check_finite(grads, "grads")
         V, d, C = grads.shape
         if complex_form:
             if d != 2:
