@@ -37,6 +37,7 @@ SHARED = Path(
 )
 QUICK = ["--k", "16", "--hks", "8", "--wks", "0", "--width", "12", "--blocks", "2"]
 QUICK += ["--epochs", "30", "--lr", "0.01", "--batch-size", "2", "--no-progress"]
+QUICK += ["--augment", "1"]  # the default, 4 stretched copies, prepares 5 times the meshes
 
 
 def _capsule(rng: np.random.Generator) -> tuple[trimesh.Trimesh, np.ndarray]:
@@ -269,6 +270,8 @@ def test_cli_on_a_psb_subset(tmp_path: Path) -> None:
         "15",
         "--lr",
         "0.005",
+        "--augment",
+        "1",
         "--no-progress",
     ]
     rc, _, err = _run("train", str(SHARED / "shrec07"), "--out", str(model), *common, *args)

@@ -7,6 +7,8 @@ from typing import Any
 
 from ..classify.config import LR_MAX, check_finite_fields
 
+STRETCH_MAX = 3.0  # stretches by up to e^3 = 20 along an axis: beyond, no longer the same shape
+
 
 def _opt(default: Any, help: str) -> Any:
     return field(default=default, metadata={"help": help})
@@ -36,6 +38,14 @@ class SegConfig:
         "robust operators (mollification, tufted cover, intrinsic Delaunay) on every face as given; "
         "--no-robust cleans needles and fins away first (models saved before the option did)",
     )
+    augment: int = _opt(
+        4,
+        "stretched copies of every training mesh (0: none): each epoch takes one version of each "
+        "mesh at random (see segment.augment)",
+    )
+    stretch: float = _opt(
+        0.4, "the stretches' largest |log factor| along each of their random orthogonal axes"
+    )
     width: int = _opt(64, "channels of the per-vertex features in the network")
     blocks: int = _opt(4, "DiffusionNet blocks")
     gradient_features: bool = _opt(True, "DiffusionNet's spatial gradient features")
@@ -59,8 +69,14 @@ class SegConfig:
             raise ValueError(
                 f"{', '.join(bad)} must be >= 1, got {[getattr(self, n) for n in bad]}"
             )
-        if self.wks < 0:
-            raise ValueError(f"wks must be >= 0, got {self.wks}")
+        for name in ("wks", "augment"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.stretch <= STRETCH_MAX:
+            raise ValueError(
+                f"stretch must be in [0, {STRETCH_MAX}] (factors up to e^{STRETCH_MAX} along an "
+                f"axis), got {self.stretch}"
+            )
         if not 0 < self.hks_t_min <= self.hks_t_max:
             raise ValueError(
                 f"need 0 < hks_t_min <= hks_t_max, got {self.hks_t_min}, {self.hks_t_max}"

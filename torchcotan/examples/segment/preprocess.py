@@ -22,6 +22,7 @@ from torchcotan.io import MeshFileWarning, load_mesh
 from ..classify.data import Entry
 from ..classify.preprocess import extrinsic_features
 from ..classify.runtime import progress_bar
+from .augment import random_stretch
 from .config import SegConfig
 from .data import read_face_labels, seg_path
 from .shape import local_shape_features
@@ -77,11 +78,16 @@ def prepare_mesh(
     num_parts: int,
     config: SegConfig,
     cache_dir: Path | None,
+    stretch: torch.Generator | None = None,
 ) -> SegSample:
     """One mesh: read it and its labels (one per simplex), clean (or, with ``config.robust``,
     keep every simplex and use the robust operators), normalise to unit area (unit volume for
-    tets), operators, features."""
+    tets), operators, features. With ``stretch`` (a generator), the mesh is first stretched by
+    ``augment.random_stretch(m, config.stretch, stretch)``: a training copy (its faces' areas,
+    which weight the loss, are the stretched ones)."""
     verts, faces = load_mesh(path)
+    if stretch is not None:
+        verts = verts @ random_stretch(verts.shape[1], config.stretch, stretch).to(verts.dtype)
     labels = read_face_labels(labels_path, faces.shape[0], num_parts)
     area = tc.simplex_volumes(verts, faces)
     if config.robust:  # every face as given: the robust operators take needles and fins
@@ -127,10 +133,14 @@ def prepare(
     config: SegConfig,
     cache_dir: Path | None = None,
     progress: bool = True,
+    stretch_seed: int | None = None,
 ) -> tuple[list[SegSample], dict[str, str]]:
     """Every mesh of ``entries``; a mesh or label file that cannot be used is collected with the
     reason (``{file: reason}``) and skipped, never silently; repeated faces are kept (they are
-    removed by the cleaning) with one summary warning."""
+    removed by the cleaning) with one summary warning. With ``stretch_seed``, every mesh is
+    stretched at random first (see ``prepare_mesh``), the stretches drawn in turn from a
+    generator with that seed."""
+    stretch = None if stretch_seed is None else torch.Generator().manual_seed(stretch_seed)
     samples: list[SegSample] = []
     failures: dict[str, str] = {}
     suspect = 0
@@ -148,6 +158,7 @@ def prepare(
                     len(parts[e.category]),
                     config,
                     cache_dir,
+                    stretch,
                 )
             except Exception as err:  # a bad mesh or label file is reported by name and skipped
                 failures[e.file] = f"{type(err).__name__}: {err}"

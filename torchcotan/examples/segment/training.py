@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -12,7 +13,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ..classify.data import file_digest, read_labels, split_per_category
+from torchcotan.io import MeshFileWarning
+
+from ..classify.data import Entry, file_digest, read_labels, split_per_category
 from ..classify.preprocess import usable_cache_dir
 from ..classify.runtime import check_output_path, progress_bar, read_model_file, torch_threads
 from ..classify.training import check_converging
@@ -43,14 +46,24 @@ def fit(
     parts: dict[str, list[str]],
     config: SegConfig,
     progress: bool = True,
+    variants: Sequence[Sequence[SegSample]] | None = None,
 ) -> tuple[PartSegmenter, Tensor, Tensor, list[float]]:
     """Train on prepared samples: Adam, cosine decay, packed batches of ``config.batch_size``.
+
+    ``variants[i]`` (optional) are other versions of ``samples[i]`` (its stretched copies, see
+    ``augment``): every time mesh i comes up, one of its versions (itself included) is taken at
+    random. The features are normalised by the mean and std of ``samples``.
 
     Returns:
         (model in eval mode, feature mean (F,), feature std (F,), per-epoch mean loss).
     """
     if not samples:
         raise ValueError("no training meshes could be prepared")
+    if variants is not None and len(variants) != len(samples):
+        raise ValueError(
+            f"variants must have one sequence per sample ({len(samples)}), got {len(variants)}"
+        )
+    versions = [[s, *v] for s, v in zip(samples, variants, strict=True)] if variants else None
     torch.manual_seed(config.seed)
     gen = torch.Generator().manual_seed(config.seed)
     features = torch.cat([s.features for s in samples])
@@ -71,7 +84,11 @@ def fit(
         order = torch.randperm(len(samples), generator=gen).tolist()
         total = 0.0
         for j in range(0, len(order), config.batch_size):
-            batch = [samples[i] for i in order[j : j + config.batch_size]]
+            picked = order[j : j + config.batch_size]
+            if versions is None:
+                batch = [samples[i] for i in picked]
+            else:
+                batch = [versions[i][_draw(len(versions[i]), gen)] for i in picked]
             logits = model(
                 _inputs(batch, mean, std), [s.ops for s in batch], [s.category for s in batch]
             )
@@ -85,6 +102,11 @@ def fit(
         history.append(total / len(samples))
     model.eval()
     return model, mean, std, history
+
+
+def _draw(n: int, gen: torch.Generator) -> int:
+    """A uniform random index in [0, n) from ``gen``."""
+    return int(torch.randint(n, (1,), generator=gen))
 
 
 @torch.no_grad()
@@ -108,6 +130,50 @@ class SegTrainResult:
 
 def _quiet(*args: object) -> None:
     pass
+
+
+def _stretched_copies(
+    samples: Sequence[SegSample],
+    entries: Sequence[Entry],
+    data_dir: str | Path,
+    seg_dir: str | Path,
+    parts: dict[str, list[str]],
+    config: SegConfig,
+    cache_dir: Path | None,
+    progress: bool,
+) -> list[list[SegSample]] | None:
+    """``config.augment`` stretched copies of every prepared sample (see ``augment``), in the
+    order of ``samples``; None without augmentation. Each round of copies draws its stretches
+    from a seed drawn from ``config.seed``; a copy that cannot be prepared (a stretch that made a
+    mesh unusable) is left out with a warning, the mesh keeps its other versions."""
+    if not config.augment:
+        return None
+    by_file = {e.file: e for e in entries}
+    kept = [by_file[s.file] for s in samples]
+    copies: list[list[SegSample]] = [[] for _ in samples]
+    lost = 0
+    seeds = torch.randint(
+        2**62, (config.augment,), generator=torch.Generator().manual_seed(config.seed)
+    )
+    for seed in seeds.tolist():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MeshFileWarning)  # said once, for the originals
+            extra, failed = prepare(
+                kept, data_dir, seg_dir, parts, config, cache_dir, progress, stretch_seed=seed
+            )
+        lost += len(failed)
+        got = {s.file: s for s in extra}
+        for i, s in enumerate(samples):
+            if s.file in got:
+                copies[i].append(got[s.file])
+    if lost:
+        warnings.warn(
+            f"{lost} of {config.augment * len(samples)} stretched copies could not be prepared "
+            "and were left out",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return copies
 
 
 def train(
@@ -147,12 +213,16 @@ def train(
         samples, failures = prepare(
             train_entries, data_dir, seg_dir, parts, config, cache_dir, progress
         )
+        variants = _stretched_copies(
+            samples, train_entries, data_dir, seg_dir, parts, config, cache_dir, progress
+        )
         operators_s = time.perf_counter() - t0
-        say(f"operators and features of {len(samples)} meshes: {operators_s:.1f} s")
+        copies = f" and {config.augment} stretched copies of each" if config.augment else ""
+        say(f"operators and features of {len(samples)} meshes{copies}: {operators_s:.1f} s")
         for name, why in failures.items():
             say(f"  skipped {name}: {why}")
         t0 = time.perf_counter()
-        model, mean, std, history = fit(samples, parts, config, progress)
+        model, mean, std, history = fit(samples, parts, config, progress, variants)
         training_s = time.perf_counter() - t0
     say(f"trained {config.epochs} epochs in {training_s:.1f} s: final loss {history[-1]:.4f}")
     checkpoint: dict[str, Any] = {
@@ -191,6 +261,7 @@ def load_model(
     stored = {k: v for k, v in ckpt["config"].items() if k in known}
     stored.setdefault("robust", False)  # saved before the option: those models cleaned meshes
     stored.setdefault("shape", False)  # and had no local shape features
+    stored.setdefault("augment", 0)  # nor stretched copies (training only: the record)
     config = SegConfig(**stored)
     parts: dict[str, list[str]] = ckpt["parts"]
     net = PartSegmenter(
