@@ -34,12 +34,16 @@ def test_random_stretch_is_a_stretch_along_orthogonal_axes(m: int) -> None:
 
 
 def test_random_stretch_axes_are_uniform() -> None:
-    """The axis of the largest factor is spread over the sphere, not along the coordinate
-    axes: over many draws its squared components average 1/3 each."""
+    """The axis of the largest factor is spread over the sphere, not along coordinate axes:
+    for a uniform unit vector in R^3 the sum of the fourth powers of its components averages
+    3/5 (1 for a coordinate axis), and |u_1| is uniform on [0, 1]."""
     gen = torch.Generator().manual_seed(0)
     u = torch.stack([torch.linalg.eigh(random_stretch(3, 1.0, gen))[1][:, -1] for _ in range(2000)])
-    sq = (u**2).mean(0)
-    assert bool(((sq - 1 / 3).abs() < 0.05).all()), sq
+    assert abs(float((u**4).sum(1).mean()) - 0.6) < 0.02
+    quartiles = torch.quantile(u[:, 0].abs(), torch.tensor([0.25, 0.5, 0.75], dtype=u.dtype))
+    torch.testing.assert_close(
+        quartiles, torch.tensor([0.25, 0.5, 0.75], dtype=u.dtype), atol=0.04, rtol=0
+    )
 
 
 def test_random_stretch_refuses_bad_settings() -> None:
@@ -56,6 +60,8 @@ def test_random_stretch_refuses_bad_settings() -> None:
         SegConfig(stretch=4.0)
     with pytest.raises(ValueError, match=r"stretch must be finite"):
         SegConfig(stretch=float("inf"))
+    with pytest.raises(TypeError, match=r"augment must be an int, got 1.5"):
+        SegConfig(augment=1.5)  # type: ignore[arg-type]
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +121,31 @@ def test_training_draws_from_the_copies(capsules: Path, tmp_path: Path) -> None:
     variants = [[c] for c in copies]
     m1, *_ = fit(samples, parts, config, False, variants)
     m2, *_ = fit(samples, parts, config, False, variants)
-    m0, *_ = fit(samples, parts, config, False)
+    # the same draws from the generator, with each "copy" the sample itself: only the content
+    # of the variants differs from m1's run
+    m0, *_ = fit(samples, parts, config, False, [[s] for s in samples])
     w = [dict(m.state_dict()) for m in (m0, m1, m2)]
     assert all(torch.equal(w[1][k], w[2][k]) for k in w[1])
     assert not all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+
+
+def test_meshes_in_subfolders(capsules: Path, tmp_path: Path) -> None:
+    """Paths of the labels file are relative to the mesh folder: meshes in subfolders train
+    and evaluate (the samples were keyed by basename, so the model's training digests looked
+    for the files in the wrong place)."""
+    root = tmp_path / "data"
+    (root / "a").mkdir(parents=True)
+    (root / "b").mkdir()
+    rows = [("file", "category")]
+    for i in range(4):
+        sub = "a" if i < 2 else "b"
+        (root / sub / f"c{i}.off").write_bytes((capsules / f"c{i}.off").read_bytes())
+        rows.append((f"{sub}/c{i}.off", "capsule"))
+    with open(root / "labels.csv", "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    config = SegConfig(k=12, hks=4, wks=0, width=8, blocks=1, epochs=1, augment=1)
+    result = train(
+        root, "labels.csv", capsules, None, config, use_cache=False, progress=False, verbose=False
+    )
+    trained = set(result.checkpoint["train_digests"])
+    assert trained and trained <= {r[0] for r in rows[1:]}

@@ -24,7 +24,11 @@ of a tet), and ``outputs_at="faces"`` gives one output per simplex.
 2. ``model``: ``PartSegmenter``, one DiffusionNet trunk (``outputs_at="faces"``, spatial gradient
    features) whose outputs hold the parts of every category; a mesh uses its category's slice.
 3. ``training``: Adam with cosine decay on packed batches; the loss is the area-weighted cross
-   entropy of every mesh's faces, the score the benchmark's (area-weighted accuracy).
+   entropy of every mesh's faces, the score the benchmark's (area-weighted accuracy). Every
+   training mesh is also prepared ``augment`` times stretched along random orthogonal axes
+   (``augment.random_stretch``; the inputs being invariant to rigid motions, a stretch is what
+   shows the network new shapes), and each epoch takes one of its versions at random; all of
+   them are held in memory (``augment + 1`` times the operators of the training meshes).
 4. ``evaluation``: area-weighted per-face accuracy of the meshes not used for training
    (recognised by content), per category and their mean.
 """

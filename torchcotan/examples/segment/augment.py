@@ -14,11 +14,12 @@ from torch import Tensor
 
 
 def random_stretch(m: int, strength: float, generator: torch.Generator) -> Tensor:
-    """A random (m, m) stretch ``Q^T diag(d) Q``, float64, symmetric positive definite.
+    """A random (m, m) stretch ``Q diag(d) Q^T``, float64, symmetric positive definite.
 
-    Q is a uniformly (Haar) distributed orthogonal matrix (QR of a Gaussian matrix with R's
-    diagonal made positive) and ``log d_i`` is uniform in ``[-strength, strength]``: the mesh
-    is scaled by ``d_i`` along the i-th of m random orthogonal axes. The mesh is scaled to unit
+    Q's columns, the axes, are a uniformly (Haar) distributed orthonormal basis (QR of a
+    Gaussian matrix with R's diagonal made positive) and ``log d_i`` is uniform in
+    ``[-strength, strength]``: the mesh (row vectors times the matrix) is scaled by ``d_i``
+    along the i-th axis. The mesh is scaled to unit
     area (or volume) afterwards, so only the ratios of the d_i matter.
 
     Args:
@@ -30,12 +31,12 @@ def random_stretch(m: int, strength: float, generator: torch.Generator) -> Tenso
     Returns:
         (m, m) float64 tensor.
     """
-    if not (isinstance(m, int) and m >= 1):
+    if isinstance(m, bool) or not (isinstance(m, int) and m >= 1):
         raise ValueError(f"m must be an int >= 1, got {m!r}")
     if not strength >= 0.0:  # also refuses NaN
         raise ValueError(f"strength must be >= 0, got {strength!r}")
     gauss = torch.randn(m, m, generator=generator, dtype=torch.float64)
     q, r = torch.linalg.qr(gauss)
-    q = q * torch.sign(torch.diagonal(r))[None, :]  # Haar: the signs QR leaves are not random
+    q = q * torch.sign(torch.diagonal(r))[None, :]  # Haar (QR's own signs are not uniform)
     log_d = (2.0 * torch.rand(m, generator=generator, dtype=torch.float64) - 1.0) * strength
     return (q * log_d.exp()[None, :]) @ q.T

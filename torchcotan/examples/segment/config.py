@@ -41,7 +41,8 @@ class SegConfig:
     augment: int = _opt(
         4,
         "stretched copies of every training mesh (0: none): each epoch takes one version of each "
-        "mesh at random (see segment.augment)",
+        "mesh at random (see segment.augment); the operators of the training meshes take "
+        "augment + 1 times the time (once: they are cached, augment more files per mesh) and memory",
     )
     stretch: float = _opt(
         0.4, "the stretches' largest |log factor| along each of their random orthogonal axes"
@@ -69,6 +70,8 @@ class SegConfig:
             raise ValueError(
                 f"{', '.join(bad)} must be >= 1, got {[getattr(self, n) for n in bad]}"
             )
+        if isinstance(self.augment, bool) or not isinstance(self.augment, int):
+            raise TypeError(f"augment must be an int, got {self.augment!r}")
         for name in ("wks", "augment"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")

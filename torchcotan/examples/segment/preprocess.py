@@ -164,6 +164,7 @@ def prepare(
                 failures[e.file] = f"{type(err).__name__}: {err}"
                 continue
         suspect += any(issubclass(w.category, MeshFileWarning) for w in caught)
+        sample.file = e.file  # the labels file's path (relative to data_dir), not a basename
         samples.append(sample)
     if suspect:
         warnings.warn(

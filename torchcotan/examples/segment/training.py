@@ -141,39 +141,32 @@ def _stretched_copies(
     config: SegConfig,
     cache_dir: Path | None,
     progress: bool,
-) -> list[list[SegSample]] | None:
+) -> tuple[list[list[SegSample]] | None, dict[str, str]]:
     """``config.augment`` stretched copies of every prepared sample (see ``augment``), in the
-    order of ``samples``; None without augmentation. Each round of copies draws its stretches
-    from a seed drawn from ``config.seed``; a copy that cannot be prepared (a stretch that made a
-    mesh unusable) is left out with a warning, the mesh keeps its other versions."""
+    order of ``samples``, whose entries (in that order) are ``entries``; None without
+    augmentation. Each round of copies draws its stretches from a seed drawn from
+    ``config.seed``. A copy that cannot be prepared (a stretch that made a mesh unusable) is
+    left out, its mesh keeps its other versions; returns ``{"file (copy r)": reason}`` for those."""
     if not config.augment:
-        return None
-    by_file = {e.file: e for e in entries}
-    kept = [by_file[s.file] for s in samples]
+        return None, {}
+    if len(entries) != len(samples):
+        raise ValueError(f"{len(entries)} entries for {len(samples)} samples")
     copies: list[list[SegSample]] = [[] for _ in samples]
-    lost = 0
-    seeds = torch.randint(
-        2**62, (config.augment,), generator=torch.Generator().manual_seed(config.seed)
-    )
-    for seed in seeds.tolist():
+    lost: dict[str, str] = {}
+    gen = torch.Generator().manual_seed(config.seed)
+    seeds = torch.randint(2**62, (config.augment,), generator=gen).tolist()
+    for r, seed in enumerate(seeds):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", MeshFileWarning)  # said once, for the originals
             extra, failed = prepare(
-                kept, data_dir, seg_dir, parts, config, cache_dir, progress, stretch_seed=seed
+                entries, data_dir, seg_dir, parts, config, cache_dir, progress, stretch_seed=seed
             )
-        lost += len(failed)
-        got = {s.file: s for s in extra}
-        for i, s in enumerate(samples):
-            if s.file in got:
-                copies[i].append(got[s.file])
-    if lost:
-        warnings.warn(
-            f"{lost} of {config.augment * len(samples)} stretched copies could not be prepared "
-            "and were left out",
-            RuntimeWarning,
-            stacklevel=3,
-        )
-    return copies
+        lost.update({f"{name} (stretched copy {r + 1})": why for name, why in failed.items()})
+        made = iter(extra)  # prepare keeps the order of the entries it did not fail
+        for i, e in enumerate(entries):
+            if e.file not in failed:
+                copies[i].append(next(made))
+    return copies, lost
 
 
 def train(
@@ -213,14 +206,17 @@ def train(
         samples, failures = prepare(
             train_entries, data_dir, seg_dir, parts, config, cache_dir, progress
         )
-        variants = _stretched_copies(
-            samples, train_entries, data_dir, seg_dir, parts, config, cache_dir, progress
+        kept = [e for e in train_entries if e.file not in failures]
+        variants, lost = _stretched_copies(
+            samples, kept, data_dir, seg_dir, parts, config, cache_dir, progress
         )
         operators_s = time.perf_counter() - t0
         copies = f" and {config.augment} stretched copies of each" if config.augment else ""
         say(f"operators and features of {len(samples)} meshes{copies}: {operators_s:.1f} s")
         for name, why in failures.items():
             say(f"  skipped {name}: {why}")
+        for name, why in lost.items():
+            say(f"  left out {name}: {why}")
         t0 = time.perf_counter()
         model, mean, std, history = fit(samples, parts, config, progress, variants)
         training_s = time.perf_counter() - t0
