@@ -12,7 +12,7 @@ import torch
 import trimesh
 
 from torchcotan.examples.classify import read_labels
-from torchcotan.examples.segment import SegConfig, fit, read_parts, train
+from torchcotan.examples.segment import SegConfig, evaluate, fit, read_parts, train
 from torchcotan.examples.segment.augment import random_stretch
 from torchcotan.examples.segment.preprocess import prepare
 
@@ -149,3 +149,8 @@ def test_meshes_in_subfolders(capsules: Path, tmp_path: Path) -> None:
     )
     trained = set(result.checkpoint["train_digests"])
     assert trained and trained <= {r[0] for r in rows[1:]}
+    scored = evaluate(
+        root, result.checkpoint, "labels.csv", capsules, use_cache=False, progress=False
+    )
+    assert set(scored.per_mesh) == {r[0] for r in rows[1:]} - trained
+    assert set(scored.predictions) == set(scored.per_mesh)

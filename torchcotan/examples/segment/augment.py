@@ -19,8 +19,8 @@ def random_stretch(m: int, strength: float, generator: torch.Generator) -> Tenso
     Q's columns, the axes, are a uniformly (Haar) distributed orthonormal basis (QR of a
     Gaussian matrix with R's diagonal made positive) and ``log d_i`` is uniform in
     ``[-strength, strength]``: the mesh (row vectors times the matrix) is scaled by ``d_i``
-    along the i-th axis. The mesh is scaled to unit
-    area (or volume) afterwards, so only the ratios of the d_i matter.
+    along the i-th axis. The mesh is scaled to unit area (or volume) afterwards, so only the
+    ratios of the d_i matter.
 
     Args:
         m: the dimension of the vertex positions.
