@@ -168,9 +168,11 @@ def _project_out(X: np.ndarray, V: np.ndarray, mass: _Mass) -> np.ndarray:
     """
     if V.shape[1] == 0:
         return np.zeros((0, X.shape[1]))
-    C = V.T @ mass.apply(X)
-    dgemm(alpha=-1.0, a=V, b=C, beta=1.0, c=X, overwrite_c=True)
-    return C
+    # C^T = (M X)^T V, (r, j): this orientation of the skinny product runs 20-25% faster in
+    # OpenBLAS than V^T (M X) (1,500 rows, j = 60-280, r = 4-16, one thread)
+    Ct = dgemm(alpha=1.0, a=mass.apply(X), b=V, trans_a=1)
+    dgemm(alpha=-1.0, a=V, b=Ct, trans_b=1, beta=1.0, c=X, overwrite_c=True)
+    return Ct.T
 
 
 def _subtract(X: np.ndarray, V: np.ndarray, C: np.ndarray) -> None:
@@ -327,9 +329,7 @@ class _KrylovSchur:
     def _set_danger(self, cols: np.ndarray) -> None:
         others = np.setdiff1d(cols, np.arange(self.nnull))[:_MAX_DANGER]
         self.danger = np.concatenate([np.arange(self.nnull), others])
-        self.Vd = np.empty((self.n, self.danger.size), order="F")
-        for j, c in enumerate(self.danger):
-            self.Vd[:, j] = self.V[:, c]
+        self.Vd = np.asfortranarray(self.V[:, self.danger])
 
     def exact_step(self) -> None:
         """One block step with a full projection against the basis (two passes, refills)."""
@@ -392,7 +392,7 @@ class _KrylovSchur:
         Es[:, b:] = E[:, : sb - b]
         NH = N @ H
         NH[:b] -= N[:b, :b] @ (self.B[:, :g0] @ Es)
-        Y = scipy.linalg.solve_triangular(N[:sb, :sb], NH.T, trans="T", lower=False).T
+        Y = dtrsm(alpha=1.0, a=N[:sb, :sb], b=NH, side=1, lower=0)  # NH N_s^{-1}
         T = self.T
         T[g0 : g0 + b, :g0] = N[:b, :b] @ self.B[:, :g0]
         T[:g0, g0 : g0 + b] = T[g0 : g0 + b, :g0].T
@@ -427,10 +427,14 @@ class _KrylovSchur:
         ARPACK's shift-invert mode does. It damps what rounding left along eigenvectors of
         large lambda, which L magnifies in the residual ``L y - lambda M y``. (n, len(theta)).
         """
+        a, m = self.nlock, self.m
+        return self._purified(dgemm(alpha=1.0, a=self.V[:, a:m], b=S), theta, S)
+
+    def _purified(self, Y: np.ndarray, theta: np.ndarray, S: np.ndarray) -> np.ndarray:
+        """``Y + Q B s / theta`` in place for Y = V_act S (n, len(theta)), Fortran-ordered."""
         a, m, lo, b = self.nlock, self.m, self.lo, self.b
-        Y = self.V[:, a:m] @ S
-        Y += self.V[:, m : m + b] @ ((self.B[:, lo:m] @ S[lo - a :]) / theta[None, :])
-        return Y
+        coef = (self.B[:, lo:m] @ S[lo - a :]) / theta[None, :]
+        return dgemm(alpha=1.0, a=self.V[:, m : m + b], b=coef, beta=1.0, c=Y, overwrite_c=True)
 
     def restart(
         self, theta: np.ndarray, S: np.ndarray, lock: np.ndarray, keep: int, edge: float
@@ -442,9 +446,11 @@ class _KrylovSchur:
         p, nl = order.size, lock.size
         Snew = np.asfortranarray(S[:, order])
         Bnew = B[:, self.lo : m] @ Snew[self.lo - a :]
-        if nl:
-            self.purified = np.hstack([self.purified, self.purify(theta[lock], S[:, lock])])
-        V[:, a : a + p] = V[:, a:m] @ Snew
+        rotated = dgemm(alpha=1.0, a=V[:, a:m], b=Snew)  # (n, p), Fortran-ordered
+        if nl:  # the locked vectors come first: their purification starts from the rotation
+            fresh = self._purified(rotated[:, :nl].copy(order="F"), theta[lock], S[:, lock])
+            self.purified = np.hstack([self.purified, fresh])
+        V[:, a : a + p] = rotated
         V[:, a + p : a + p + b] = V[:, m : m + b]
         T[a:, :] = 0.0
         T[:, a:] = 0.0
