@@ -1,6 +1,7 @@
 """Half precision and extreme units: pooling and diffusion in float16 / bfloat16 (autocast) on
 meshes whose masses leave float16's range, narrowing ``Operators.to``, and the scale-invariant
-heat kernel signature where every decay underflows."""
+heat kernel signature where every decay underflows; float32 implicit solves at long times
+(assembled in float64)."""
 
 from __future__ import annotations
 
@@ -112,3 +113,39 @@ def test_hks_refuses_negative_eigenvalues_and_bad_masses() -> None:
     evals = ops.evals.clone()
     evals[0] = -1e-9
     assert bool(torch.isfinite(tc.heat_kernel_signature(evals, ops.evecs, 4, mass=ops.mass)).all())
+
+
+def _sphere(subdivisions: int) -> tuple[torch.Tensor, torch.Tensor]:
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions)
+    return torch.tensor(m.vertices), torch.tensor(m.faces)
+
+
+@pytest.mark.parametrize("t", [1e2, 1e4])
+def test_float32_implicit_diffusion_at_long_times_matches_float64(t: float) -> None:
+    # float32 values of L leave row sums of eps |L_ii|; t L lifts them past M unless the
+    # system is assembled in float64 with rows that sum to zero (relative errors of 7 before)
+    verts, faces = _sphere(4)
+    ops = tc.compute_operators(verts, faces, k=8, gradients=False)
+    x = torch.randn(
+        verts.shape[0], 3, dtype=torch.float64, generator=torch.Generator().manual_seed(0)
+    )
+    times = torch.full((3,), t)
+    ref = tc.functional.implicit_diffusion(x, times.double(), ops)
+    low = tc.functional.implicit_diffusion(x.float(), times, ops.to(torch.float32))
+    assert low.dtype == torch.float32
+    assert float((low.double() - ref).abs().max() / ref.abs().max()) < 1e-6
+
+
+def test_float32_shifted_solve_and_implicit_smoothing_with_big_steps() -> None:
+    verts, faces = _sphere(4)
+    mesh = tc.SimplexMesh(faces, verts.shape[0])
+    ref = mesh.solve_shifted(verts, verts, 1e4)
+    low = mesh.solve_shifted(verts.float(), verts.float(), 1e4)
+    assert low.dtype == torch.float32
+    assert float((low.double() - ref).abs().max() / ref.abs().max()) < 1e-6
+    ref = tc.laplacian_smoothing(verts, faces, "implicit", step=1e3)
+    low = tc.laplacian_smoothing(verts.float(), faces, "implicit", step=1e3)
+    assert low.dtype == torch.float32
+    assert float((low.double() - ref).abs().max() / ref.abs().max()) < 1e-6

@@ -361,7 +361,10 @@ class SimplexMesh:
             raise ValueError(
                 f"t must be positive and finite (M + t L is then positive definite), got {value}"
             )
-        values = self.shifted_values(verts, t, kind)
+        L, mass = self.operator_values(verts, kind)
+        base = mass if kind == "full" else self.pattern.diagonal_values(mass)
+        # in float64 (see SparsityPattern.shifted_laplacian), the solution in B's dtype
+        values = self.pattern.shifted_laplacian(base, t, L)
         return spd_solve(self.pattern, values, B, slot=f"shifted-{kind}")
 
     # ----------------------------------------------------------------------------- topology

@@ -169,8 +169,11 @@ def implicit_diffusion(
     keep when there are at most 8 distinct times; a factorisation of a 164k-vertex surface
     takes about 120 MB.
 
-    Vertices without simplices (zero mass) hold 0, as in spectral diffusion. float16 and
-    bfloat16 inputs (CPU autocast) are solved in float32 and returned in their dtype.
+    Vertices without simplices (zero mass) hold 0, as in spectral diffusion. ``M + t L`` is
+    assembled and factored in float64 whatever x's precision
+    (``SparsityPattern.shifted_laplacian``: float32 values of L, whose rows then do not sum to
+    zero, ruin long diffusion times), and the result returned in x's dtype; float16 and
+    bfloat16 inputs (CPU autocast) go through float32 on the way.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators`` (one factorisation of the block-diagonal matrix); t (C,) -> like x.
@@ -196,7 +199,7 @@ def implicit_diffusion(
     out = torch.zeros_like(flat)
     for g in range(times.shape[0]):
         channels = (group == g).nonzero()[:, 0]
-        values = m_on_pattern + times[g] * L
+        values = ops.pattern.shifted_laplacian(m_on_pattern, times[g], L)  # float64
         factor = (
             _FACTORS.get(ops.pattern, values, float(times[g]))
             if keep
@@ -210,7 +213,7 @@ def implicit_diffusion(
         if t.requires_grad:
             # dY_c / dt_c = -(M + t_c L)^{-1} L Y_c, each channel to its own time (same factor)
             LY = ops.pattern.matvec(L, solved.detach().reshape(shape[0], -1))
-            dY = -factor.solve(LY).reshape(shape)
+            dY = -factor.solve(LY).to(solved.dtype).reshape(shape)
             solved = solved + (t[channels] - t[channels].detach()) * dY
         out = out.index_copy(-1, channels, solved)
     return out if x.ndim == 2 else out.permute(1, 0, 2)

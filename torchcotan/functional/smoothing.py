@@ -209,10 +209,13 @@ def _implicit_step(
     if scale != 1.0:
         L, M = L * scale, M * scale
     isolated = (M <= 0) & (pattern.diagonal(L) == 0)  # no simplex: the row of M + t L is zero
-    values = pattern.add_diagonal(t * L, M + isolated.to(M.dtype))
-    rhs = torch.where(isolated[:, None], x, M[:, None] * x)
+    # assembled in float64 (see shifted_laplacian: float32 rows of L that do not sum to zero
+    # ruin big steps), solved there, returned in x's dtype
+    values = pattern.shifted_laplacian(pattern.diagonal_values(M + isolated.to(M.dtype)), t, L)
+    dtype, x = x.dtype, x.to(values.dtype)
+    rhs = torch.where(isolated[:, None], x, M.to(values.dtype)[:, None] * x)
     if mask is None:
-        return spd_solve(pattern, values, rhs, slot="smoothing")
+        return spd_solve(pattern, values, rhs, slot="smoothing").to(dtype)
     # Dirichlet: pinned rows and columns become identity, their known values move to the right
     rows, cols = pattern.indices
     fixed = mask.to(values.dtype)
@@ -220,4 +223,4 @@ def _implicit_step(
     keep = (1 - fixed[rows]) * (1 - fixed[cols])
     values = pattern.add_diagonal(values * keep, fixed)
     rhs = torch.where(mask[:, None], x, rhs)
-    return spd_solve(pattern, values, rhs, slot="smoothing-pinned")
+    return spd_solve(pattern, values, rhs, slot="smoothing-pinned").to(dtype)

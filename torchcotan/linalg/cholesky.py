@@ -179,6 +179,7 @@ class _SPDSolve(torch.autograd.Function):
             rows, cols = ctx.pattern.indices
             b2, x2 = (Bbar, X) if Bbar.ndim == 2 else (Bbar[:, None], X[:, None])
             gvals = -(b2.index_select(0, rows) * x2.index_select(0, cols)).sum(-1)
+            gvals = gvals.to(values.dtype)  # values may be wider than B (shifted_laplacian)
         return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None, None
 
 
