@@ -88,8 +88,16 @@ def test_signatures_and_layers_check_their_tensors() -> None:
 
 
 def test_verts_must_be_floating_tensor() -> None:
-    with pytest.raises(TypeError, match=r"verts must have a floating dtype .*got torch.int64"):
-        tc.cotan_laplacian(torch.ones(4, 3, dtype=torch.int64), TET)
+    whole = torch.tensor([[0, 0, 0], [9, 0, 0], [0, 9, 0], [0, 0, 9]])  # integer coordinates
+    for call in (
+        lambda v: tc.cotan_laplacian(v, TET),
+        lambda v: tc.mass_matrix(v, TET),
+        lambda v: tc.laplacian_eigs(v, TET, 2),  # cast to float64 inside: results were all 0
+        lambda v: tc.compute_operators(v, TET, k=2),
+        lambda v: tc.laplacian_smoothing(v, TET, "explicit"),
+    ):
+        with pytest.raises(TypeError, match=r"verts must have a floating dtype .*got torch.int64"):
+            call(whole)
     with pytest.raises(TypeError, match=r"verts must be a torch.Tensor, got list"):
         tc.cotan_laplacian([[0.0, 0.0, 0.0]], TET)
     with pytest.raises(
@@ -207,6 +215,16 @@ def test_counts_take_numpy_and_tensor_integers_and_reject_others(tmp_path) -> No
     not_a_folder.write_text("")
     with pytest.raises(ValueError, match="cache_dir must be a folder"):
         tc.compute_operators(verts, tris, k=5, cache_dir=not_a_folder)
+    with pytest.raises(ValueError, match="cache_dir must name a folder, got an empty path"):
+        tc.compute_operators(verts, tris, k=5, cache_dir="")  # wrote into the current folder
+    with pytest.raises(TypeError, match=r"cache_dir must be a folder's path .* got int"):
+        tc.compute_operators(verts, tris, k=5, cache_dir=3)  # type: ignore[arg-type]
+    # a SimplexMesh's num_verts counts, as in laplacian_eigs (it was ignored)
+    mesh = tc.SimplexMesh(tris, num_verts=verts.shape[0] + 2)
+    with pytest.raises(ValueError, match=rf"verts must have {verts.shape[0] + 2} vertices"):
+        tc.compute_operators(verts, mesh, k=5)
+    padded = torch.cat([verts, torch.zeros(2, verts.shape[1], dtype=verts.dtype)])
+    assert tc.compute_operators(padded, mesh, k=5).num_verts == verts.shape[0] + 2
 
 
 def test_smoothing_pins_solves_and_signatures_check_their_numbers() -> None:

@@ -81,6 +81,10 @@ def test_operators_convert_to_floating_dtypes_only(ops_with_unused_vertex: tc.Op
         with pytest.raises(ValueError, match="device 'cuda' is not available here"):
             packed.to(device="cuda")
     assert ops_with_unused_vertex.to("cpu").mass.device.type == "cpu"
+    with pytest.raises(ValueError, match="device 'meta' holds no values"):
+        ops_with_unused_vertex.to("meta")  # torch's NotImplementedError from a copy before
+    with pytest.raises(ValueError, match="verts are on the 'meta' device"):
+        tc.cotan_laplacian(torch.empty(4, 3, device="meta"), torch.tensor([[0, 1, 2, 3]]))
 
 
 def test_wave_kernel_bands_of_extreme_widths_have_their_limits(

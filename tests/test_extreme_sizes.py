@@ -55,6 +55,20 @@ def test_volumes_too_small_for_their_dtype_are_refused_weights_are_not(
     assert tc.cotan_laplacian(small, simplices).dtype == dtype
 
 
+def test_a_batch_element_too_small_for_its_dtype_is_refused_by_its_index() -> None:
+    """The check took the largest volume of the whole batch: a mesh of 1e-41 areas passed
+    beside a normal one (its masses subnormal)."""
+    verts, faces = kuhn_mesh(2, k=3, jitter=0.1)
+    batch = torch.stack([verts, verts * 1e-20]).float()
+    for name in ("simplex_volumes", "mass_matrix"):
+        with pytest.raises(ValueError, match=r"batch element 1\) is .* smallest normal number"):
+            CALLS[name](batch, faces)
+    ok = torch.stack([verts, verts * 2]).float()
+    torch.testing.assert_close(
+        tc.simplex_volumes(ok, faces)[1], 4 * tc.simplex_volumes(verts.float(), faces)
+    )
+
+
 @pytest.mark.parametrize("name", list(CALLS))
 @pytest.mark.parametrize(("n", "scale"), [(2, 1e-160), (3, 1e-110), (1, 1e-160)])
 def test_meshes_too_small_for_float64_are_refused(name: str, n: int, scale: float) -> None:

@@ -119,6 +119,13 @@ def check_int(value: Any, name: str) -> int:
         raise TypeError(f"{name} must be an int, got {_describe(value)}") from None
 
 
+def check_not_meta(x: Tensor, name: str) -> None:
+    """A ValueError for a tensor on the 'meta' device (no values: every check would fail deep
+    inside with torch's message)."""
+    if x.device.type == "meta":
+        raise ValueError(f"{name} are on the 'meta' device, which holds no values to compute with")
+
+
 def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tuple[Tensor, bool]:
     """Validate verts (V, m) or (B, V, m); return them as (B, V, m) and whether a batch was given."""
     if not isinstance(verts, Tensor):
@@ -127,6 +134,7 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
         raise TypeError(
             f"{name} must have a floating dtype (float32 or float64), got {verts.dtype}"
         )
+    check_not_meta(verts, name)
     if verts.ndim not in (2, 3):
         raise ValueError(f"{name} must have shape (V, m) or (B, V, m), got {tuple(verts.shape)}")
     if verts.shape[-2] != num_verts:
@@ -224,34 +232,37 @@ def check_volume_range(vol: Tensor, n: int, source: Tensor, source_name: str) ->
     if vol.dtype == torch.float64 or vol.numel() == 0:
         return vol
     info = torch.finfo(vol.dtype)
-    try:
-        largest = float(vol.detach().max())
+    try:  # each mesh of a batch on its own: a tiny one must not hide behind a normal one
+        tops = vol.detach().reshape(-1, vol.shape[-1]).amax(dim=1).double().tolist()
     except RuntimeError:  # vmap
         return vol
     thing, example = _SCALE_HINTS[source_name]
-    if largest > info.max:
-        raise ValueError(
-            f"simplex volumes must be finite: the mesh's {source_name} give volumes past "
-            f"{vol.dtype}'s largest number {info.max:.3g}; scale {thing} down (e.g. {example}) "
-            "or use float64"
-        )
-    if largest >= info.tiny:
-        return vol
-    if largest == 0.0:  # all degenerate, or all underflowed: the size decides
-        lo, hi = _span(source)
-        if source_name == "verts":
-            log2_d = (
-                math.log2(hi - lo) + 0.5 * math.log2(source.shape[-1]) if hi > lo else -math.inf
+    for b, largest in enumerate(tops):
+        of = f" (batch element {b})" if len(tops) > 1 else ""
+        if largest > info.max:
+            raise ValueError(
+                f"simplex volumes must be finite: the mesh's {source_name}{of} give volumes "
+                f"past {vol.dtype}'s largest number {info.max:.3g}; scale {thing} down (e.g. "
+                f"{example}) or use float64"
             )
-        else:
-            log2_d = 0.5 * math.log2(hi) if hi > 0 else -math.inf
-        if log2_d == -math.inf or n * log2_d >= math.log2(info.tiny):
-            return vol  # no extent, or room for normal volumes: degenerate simplices
-    raise ValueError(
-        f"the largest simplex volume of this mesh is {largest:.3g}, below {vol.dtype}'s "
-        f"smallest normal number {info.tiny:.3g}: its volumes and masses underflow to zero or "
-        f"lose their digits; scale {thing} up (e.g. {example}) or use float64"
-    )
+        if largest >= info.tiny:
+            continue
+        if largest == 0.0:  # all degenerate, or all underflowed: the size decides
+            lo, hi = _span(source[b] if len(tops) > 1 else source)
+            if source_name == "verts":
+                log2_d = (
+                    math.log2(hi - lo) + 0.5 * math.log2(source.shape[-1]) if hi > lo else -math.inf
+                )
+            else:
+                log2_d = 0.5 * math.log2(hi) if hi > 0 else -math.inf
+            if log2_d == -math.inf or n * log2_d >= math.log2(info.tiny):
+                continue  # no extent, or room for normal volumes: degenerate simplices
+        raise ValueError(
+            f"the largest simplex volume of this mesh{of} is {largest:.3g}, below {vol.dtype}'s "
+            f"smallest normal number {info.tiny:.3g}: its volumes and masses underflow to zero "
+            f"or lose their digits; scale {thing} up (e.g. {example}) or use float64"
+        )
+    return vol
 
 
 def check_field(X: Any, num_verts: int, batch: int | None, name: str = "X") -> tuple[Tensor, bool]:
@@ -355,6 +366,11 @@ def check_device(device: Any) -> torch.device | None:
         raise ValueError(
             f"device must be a torch.device or a string such as 'cpu' or 'cuda:0', got {device!r}"
         ) from None
+    if dev.type == "meta":  # no values to compute with or copy
+        raise ValueError(
+            "device 'meta' holds no values: operators and meshes need a device with memory "
+            "('cpu', 'cuda', ...)"
+        )
     try:
         torch.empty(0, device=dev)
     except (RuntimeError, AssertionError) as err:

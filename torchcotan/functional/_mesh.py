@@ -6,7 +6,7 @@ from typing import Any
 
 from torch import Tensor
 
-from .._checks import _describe
+from .._checks import _describe, check_not_meta
 from ..simplex_mesh import SimplexMesh
 
 
@@ -21,6 +21,7 @@ def as_mesh(
         raise TypeError(f"{name} must be a torch.Tensor, got {_describe(verts)}")
     if verts.ndim not in (2, 3):
         raise ValueError(f"{name} must have shape (V, m) or (B, V, m), got {tuple(verts.shape)}")
+    check_not_meta(verts, name)
     if isinstance(simplices, SimplexMesh):
         return given_mesh(simplices, num_verts)
     if isinstance(simplices, Tensor) and simplices.device != verts.device:

@@ -107,7 +107,9 @@ def compute_operators(
         ``Operators`` on the device and with the dtype of verts (their ``simplices`` are the
         input's, as int64).
     """
+    num_verts = None
     if isinstance(simplices, SimplexMesh):  # its connectivity (the operators are rebuilt)
+        num_verts = simplices.num_verts
         simplices = simplices.simplices
     simplices = check_simplices(simplices)
     if not isinstance(verts, Tensor):
@@ -116,6 +118,11 @@ def compute_operators(
         raise ValueError(
             f"verts must have shape (V, m) (one mesh), got {tuple(verts.shape)}: compute the "
             "operators of each mesh of a batch on its own"
+        )
+    if num_verts is not None and verts.shape[0] != num_verts:
+        raise ValueError(
+            f"verts must have {num_verts} vertices (the SimplexMesh's num_verts), got shape "
+            f"{tuple(verts.shape)}"
         )
     k = check_int(k, "k")
     if simplices.shape[0] == 0:
@@ -128,6 +135,16 @@ def compute_operators(
         raise ValueError(f'robust=True uses lumped masses: kind must be "lumped", got {kind!r}')
     path = None
     if cache_dir is not None:
+        if not isinstance(cache_dir, str | os.PathLike):
+            raise TypeError(
+                f"cache_dir must be a folder's path (str or os.PathLike) or None, got "
+                f"{type(cache_dir).__name__}"
+            )
+        if not os.fspath(cache_dir):
+            raise ValueError(
+                "cache_dir must name a folder, got an empty path (None caches nothing; '.' is "
+                "the current folder)"
+            )
         if Path(cache_dir).exists() and not Path(cache_dir).is_dir():
             raise ValueError(f"cache_dir must be a folder, got the file {str(cache_dir)!r}")
         key = _cache_key(verts, simplices, k, kind, gradients, robust)

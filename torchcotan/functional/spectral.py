@@ -153,6 +153,8 @@ def laplacian_eigs(
         raise ValueError(f"k must be at most the number of vertices ({mesh.num_verts}), got {k}")
     if verts.ndim != 2:
         raise ValueError(f"laplacian_eigs takes verts of shape (V, m), got {tuple(verts.shape)}")
+    if not verts.is_floating_point():  # checked here: the solve below casts to float64 first
+        raise TypeError(f"verts must have a floating dtype (float32 or float64), got {verts.dtype}")
     # the solve runs in float64 whatever the input: rounded to float32, L's rows no longer sum
     # to zero and its null space (the components' indicators) is no longer exact
     work = verts if verts.dtype == torch.float64 else verts.to(torch.float64)
