@@ -78,7 +78,10 @@ class CholeskyFactor:
         except ValueError as err:  # cholespy: "Matrix is not positive definite!"
             raise NotPositiveDefiniteError(
                 f"the matrix ({self.num_rows} x {self.num_rows}) is not positive definite: "
-                f"sparse Cholesky failed ({err})"
+                f"sparse Cholesky failed ({err}); for M + t L, a mesh with needles or "
+                "degenerate simplices can do this: use robust operators "
+                "(torchcotan.robust_laplacian, compute_operators(..., robust=True)) or clean "
+                "the mesh (torchcotan.cleaning)"
             ) from None
         _LIVE.add(self)
 
