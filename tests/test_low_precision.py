@@ -144,6 +144,7 @@ def test_float32_shifted_solve_and_implicit_smoothing_with_big_steps() -> None:
     ref = mesh.solve_shifted(verts, verts, 1e4)
     low = mesh.solve_shifted(verts.float(), verts.float(), 1e4)
     assert low.dtype == torch.float32
+    assert mesh.shifted_values(verts.float(), 1e4).dtype == torch.float64  # the system's
     assert float((low.double() - ref).abs().max() / ref.abs().max()) < 1e-6
     ref = tc.laplacian_smoothing(verts, faces, "implicit", step=1e3)
     low = tc.laplacian_smoothing(verts.float(), faces, "implicit", step=1e3)

@@ -308,7 +308,8 @@ class SimplexMesh:
 
         Args:
             values: (nnz,) entries of A in the order of ``mesh.pattern.indices`` (the order of
-                ``mesh.cotan_laplacian(verts).values()``), e.g. ``M + t L``; float32 or float64.
+                ``mesh.cotan_laplacian(verts).values()``), e.g. ``M + t L`` (``shifted_values``);
+                float32 or float64, whatever B's dtype.
             B: (V,) or (V, C) right-hand sides.
 
         Returns:
@@ -339,10 +340,14 @@ class SimplexMesh:
         return spd_solve(self.pattern, values, B)
 
     def shifted_values(self, verts: Tensor, t: float | Tensor, kind: str = "lumped") -> Tensor:
-        """Values (nnz,) of ``M + t L`` on the pattern (differentiable w.r.t. verts and t)."""
+        """Values (nnz,) of ``M + t L`` on the pattern (differentiable w.r.t. verts and t), in
+        float64 whatever verts' precision, with L's rows summing to zero there
+        (``SparsityPattern.shifted_laplacian``: in float32 they do not, and ``t L`` lifts the
+        rounding past M for big t); ``solve`` takes them for right-hand sides of any float
+        dtype."""
         L, mass = self.operator_values(verts, kind)
-        values = t * L
-        return values + mass if kind == "full" else self.pattern.add_diagonal(values, mass)
+        base = mass if kind == "full" else self.pattern.diagonal_values(mass)
+        return self.pattern.shifted_laplacian(base, t, L)
 
     def solve_shifted(
         self, verts: Tensor, B: Tensor, t: float | Tensor, kind: str = "lumped"
@@ -361,10 +366,7 @@ class SimplexMesh:
             raise ValueError(
                 f"t must be positive and finite (M + t L is then positive definite), got {value}"
             )
-        L, mass = self.operator_values(verts, kind)
-        base = mass if kind == "full" else self.pattern.diagonal_values(mass)
-        # in float64 (see SparsityPattern.shifted_laplacian), the solution in B's dtype
-        values = self.pattern.shifted_laplacian(base, t, L)
+        values = self.shifted_values(verts, t, kind)  # float64; the solution in B's dtype
         return spd_solve(self.pattern, values, B, slot=f"shifted-{kind}")
 
     # ----------------------------------------------------------------------------- topology
