@@ -150,3 +150,26 @@ def test_float32_shifted_solve_and_implicit_smoothing_with_big_steps() -> None:
     low = tc.laplacian_smoothing(verts.float(), faces, "implicit", step=1e3)
     assert low.dtype == torch.float32
     assert float((low.double() - ref).abs().max() / ref.abs().max()) < 1e-6
+
+
+def test_float32_gradients_of_long_implicit_times_match_float64() -> None:
+    # the time's gradient multiplies by L Y, which for a smooth Y is all cancellation: from
+    # float32 values of L it was off by 48% at t = 100
+    verts, faces = _sphere(3)
+    ops = tc.compute_operators(verts, faces, k=8, gradients=False)
+    x = torch.randn(
+        verts.shape[0], 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
+    )
+    grads = {}
+    for dtype in (torch.float64, torch.float32):
+        layer = tc.nn.LearnedDiffusion(3, method="implicit", init_time=1e2).to(dtype)
+        xx = x.clone().to(dtype).requires_grad_()
+        layer(xx, ops.to(dtype)).pow(2).sum().backward()
+        grads[dtype] = [p.grad.double() for p in layer.parameters()] + [xx.grad.double()]
+        step = torch.tensor(1e2, dtype=dtype, requires_grad=True)
+        tc.laplacian_smoothing(verts.to(dtype), faces, "implicit", step=step).pow(
+            2
+        ).sum().backward()
+        grads[dtype].append(step.grad.double())
+    for want, got in zip(grads[torch.float64], grads[torch.float32], strict=True):
+        assert float((got - want).abs().max()) <= 1e-5 * float(want.abs().max())

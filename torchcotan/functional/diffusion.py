@@ -170,10 +170,10 @@ def implicit_diffusion(
     takes about 120 MB.
 
     Vertices without simplices (zero mass) hold 0, as in spectral diffusion. ``M + t L`` is
-    assembled and factored in float64 whatever x's precision
-    (``SparsityPattern.shifted_laplacian``: float32 values of L, whose rows then do not sum to
-    zero, ruin long diffusion times), and the result returned in x's dtype; float16 and
-    bfloat16 inputs (CPU autocast) go through float32 on the way.
+    assembled and factored in float64 whatever x's precision, and so is ``L Y`` for the
+    gradient of t (``SparsityPattern.wide_laplacian``: float32 values of L, whose rows then do
+    not sum to zero, ruin long times and their gradients); the result is returned in x's dtype,
+    and float16 and bfloat16 inputs (CPU autocast) go through float32 on the way.
 
     Shapes: x (V, C) or (B, V, C) for meshes sharing ``ops``, or (sum V_i, C) for
     ``PackedOperators`` (one factorisation of the block-diagonal matrix); t (C,) -> like x.
@@ -181,16 +181,16 @@ def implicit_diffusion(
     _check(x, t, ops)
     if x.dtype in (torch.float16, torch.bfloat16):  # the sparse solver takes float32 / float64
         return implicit_diffusion(x.float(), t.float(), ops, keep_factors).to(x.dtype)
-    mass = ops.mass.to(x.dtype)
-    L = ops.L_values.to(x.dtype)
+    wide = ops.pattern.wide_laplacian(ops.L_values)  # float64, rows summing to zero
+    mass = ops.mass.to(wide.dtype)
     # a vertex without simplices (zero mass, an empty row of L) gets an identity row: its
     # right-hand side is 0, so it holds 0, as in spectral diffusion
-    isolated = (mass <= 0) & (ops.pattern.diagonal(L.detach()) == 0)
+    isolated = (mass <= 0) & (ops.pattern.diagonal(wide.detach()) == 0)
     if ops.mass_values is None:
         m_on_pattern = ops.pattern.diagonal_values(mass + isolated.to(mass.dtype))
     else:  # the eigenproblem's full M, as spectral diffusion uses it
         m_on_pattern = ops.pattern.add_diagonal(
-            ops.mass_values.to(x.dtype), isolated.to(mass.dtype)
+            ops.mass_values.to(wide.dtype), isolated.to(mass.dtype)
         )
     rhs = _mass_times(x, ops)
     flat = rhs if x.ndim == 2 else rhs.permute(1, 0, 2)  # (V, [B,] C)
@@ -199,7 +199,7 @@ def implicit_diffusion(
     out = torch.zeros_like(flat)
     for g in range(times.shape[0]):
         channels = (group == g).nonzero()[:, 0]
-        values = ops.pattern.shifted_laplacian(m_on_pattern, times[g], L)  # float64
+        values = m_on_pattern + times[g].to(wide.dtype) * wide
         factor = (
             _FACTORS.get(ops.pattern, values, float(times[g]))
             if keep
@@ -212,8 +212,8 @@ def implicit_diffusion(
         ).reshape(shape)
         if t.requires_grad:
             # dY_c / dt_c = -(M + t_c L)^{-1} L Y_c, each channel to its own time (same factor)
-            LY = ops.pattern.matvec(L, solved.detach().reshape(shape[0], -1))
-            dY = -factor.solve(LY).to(solved.dtype).reshape(shape)
+            Y = solved.detach().reshape(shape[0], -1).to(wide.dtype)
+            dY = -factor.solve(ops.pattern.matvec(wide, Y)).to(solved.dtype).reshape(shape)
             solved = solved + (t[channels] - t[channels].detach()) * dY
         out = out.index_copy(-1, channels, solved)
     return out if x.ndim == 2 else out.permute(1, 0, 2)

@@ -181,8 +181,10 @@ class _SPDSolve(torch.autograd.Function):
         if ctx.needs_input_grad[0]:
             rows, cols = ctx.pattern.indices
             b2, x2 = (Bbar, X) if Bbar.ndim == 2 else (Bbar[:, None], X[:, None])
+            # in the values' precision, which may be wider than B's (shifted_laplacian): the
+            # sum of these times L's values cancels along L's rows
+            b2, x2 = b2.to(values.dtype), x2.to(values.dtype)
             gvals = -(b2.index_select(0, rows) * x2.index_select(0, cols)).sum(-1)
-            gvals = gvals.to(values.dtype)  # values may be wider than B (shifted_laplacian)
         return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None, None
 
 

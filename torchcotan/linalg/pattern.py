@@ -138,25 +138,33 @@ class SparsityPattern:
         """``values + diag(d)`` on the pattern, values (nnz,) and d (V,) (differentiable)."""
         return values.index_add(0, self.diag_pos, diag.to(values.dtype))
 
-    def shifted_laplacian(self, base: Tensor, t: Tensor | float, L: Tensor) -> Tensor:
-        """Values (nnz,) of ``A + t L`` for the implicit solves: L (nnz,) a Laplacian on the
-        pattern (each row sums to zero), A (nnz,) the rest (M, with identity rows for isolated
-        vertices), t a scalar.
+    def wide_laplacian(self, L: Tensor) -> Tensor:
+        """A Laplacian's values L (nnz,) on the pattern (each row sums to zero) in float64
+        (float32 on MPS, which has no float64), with the diagonal taken as minus the sum of its
+        row's other entries, so that the rows sum to zero in that precision.
 
-        Built in float64 (float32 on MPS, which has no float64) whatever the inputs'
-        precision, with L's diagonal taken as minus the sum of its row's other entries, so
-        that its rows sum to zero in that precision: float32 values of L leave row sums of
-        about eps |L_ii|, which ``t L`` lifts past M's entries for long times (a 10k-vertex
-        sphere, t = 1e4: a relative error of 7 in a float32 solve of the diffusion step, 3e-8
-        this way; the factorisation costs the same). Differentiable with respect to base, t and
-        L's off-diagonal entries (its diagonal entries are not read: no gradient reaches them).
+        For the implicit solves (``shifted_laplacian``) and products with L next to them:
+        float32 values of L leave row sums of about eps |L_ii|, which ``t L`` lifts past M's
+        entries for long times (a 10k-vertex sphere, t = 1e4: a relative error of 7 in a
+        float32 solve of the diffusion step, 3e-8 from these values), and which dominate ``L Y``
+        for a smooth Y. Differentiable with respect to L's off-diagonal entries (its diagonal
+        entries are not read: no gradient reaches them).
         """
         wide = torch.float32 if L.device.type == "mps" else torch.float64
         off = L.to(wide).index_fill(0, self.diag_pos, 0.0)
         rowsum = off.new_zeros(self.num_verts).index_add(0, self.indices[0], off)
-        lap = off.index_add(0, self.diag_pos, -rowsum)
-        scale = t.to(wide) if isinstance(t, Tensor) else float(t)
-        return base.to(wide) + scale * lap
+        return off.index_add(0, self.diag_pos, -rowsum)
+
+    def shifted_laplacian(self, base: Tensor, t: Tensor | float, L: Tensor) -> Tensor:
+        """Values (nnz,) of ``A + t L`` for the implicit solves, in float64 (``wide_laplacian``)
+        whatever the inputs' precision: L (nnz,) a Laplacian on the pattern, A (nnz,) the rest
+        (M, with identity rows for isolated vertices), t a scalar. Differentiable with respect
+        to base, t and L's off-diagonal entries; the factorisation of float64 values costs what
+        float32's does (CHOLMOD).
+        """
+        lap = self.wide_laplacian(L)
+        scale = t.to(lap.dtype) if isinstance(t, Tensor) else float(t)
+        return base.to(lap.dtype) + scale * lap
 
     def diagonal_values(self, diag: Tensor) -> Tensor:
         """Values (nnz,) of the diagonal matrix diag(d), d (V,)."""
