@@ -154,22 +154,48 @@ def test_float32_shifted_solve_and_implicit_smoothing_with_big_steps() -> None:
 
 def test_float32_gradients_of_long_implicit_times_match_float64() -> None:
     # the time's gradient multiplies by L Y, which for a smooth Y is all cancellation: from
-    # float32 values of L it was off by 48% at t = 100
+    # float32 values of L (or of Y) it was off by 48% at t = 100, 5e-4 at t = 1e4
     verts, faces = _sphere(3)
     ops = tc.compute_operators(verts, faces, k=8, gradients=False)
-    x = torch.randn(
-        verts.shape[0], 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)
-    )
-    grads = {}
+    gen = torch.Generator().manual_seed(1)
+    x = torch.randn(verts.shape[0], 3, dtype=torch.float64, generator=gen)
+    weight = torch.randn(verts.shape[0], 3, dtype=torch.float64, generator=gen)  # not (y^2)
+    B = torch.randn(verts.shape[0], 2, dtype=torch.float64, generator=gen)
+    for t in (1e2, 1e4):
+        grads = {}
+        for dtype in (torch.float64, torch.float32):
+            layer = tc.nn.LearnedDiffusion(3, method="implicit", init_time=t).to(dtype)
+            xx = x.clone().to(dtype).requires_grad_()
+            (layer(xx, ops.to(dtype)) * weight.to(dtype)).sum().backward()
+            grads[dtype] = [p.grad.double() for p in layer.parameters()] + [xx.grad.double()]
+            step = torch.tensor(t, dtype=dtype, requires_grad=True)
+            out = tc.laplacian_smoothing(verts.to(dtype), faces, "implicit", step=step)
+            (out * verts.to(dtype)).sum().backward()
+            shift = torch.tensor(t, dtype=dtype, requires_grad=True)
+            (
+                tc.solve_shifted(verts.to(dtype), faces, B.to(dtype), shift) * B.to(dtype)
+            ).sum().backward()
+            grads[dtype] += [step.grad.double(), shift.grad.double()]
+        for want, got in zip(grads[torch.float64], grads[torch.float32], strict=True):
+            assert float((got - want).abs().max()) <= 3e-6 * float(want.abs().max()), t
+
+
+def test_rows_that_do_not_sum_to_zero_are_kept_in_implicit_systems() -> None:
+    """Only row sums at L's rounding level are set to zero: the robust Laplacian gives a vertex
+    without edges L_ii = 1 (and a tiny mass), so that implicit diffusion, as spectral, lets its
+    value decay instead of keeping it."""
+    verts, faces = _sphere(2)
+    verts = torch.cat([verts, torch.tensor([[5.0, 5.0, 5.0]], dtype=verts.dtype)])  # isolated
+    ops = tc.compute_operators(verts, faces, k=8, gradients=False, robust=True)
+    x = torch.ones(verts.shape[0], 1, dtype=torch.float64)
     for dtype in (torch.float64, torch.float32):
-        layer = tc.nn.LearnedDiffusion(3, method="implicit", init_time=1e2).to(dtype)
-        xx = x.clone().to(dtype).requires_grad_()
-        layer(xx, ops.to(dtype)).pow(2).sum().backward()
-        grads[dtype] = [p.grad.double() for p in layer.parameters()] + [xx.grad.double()]
-        step = torch.tensor(1e2, dtype=dtype, requires_grad=True)
-        tc.laplacian_smoothing(verts.to(dtype), faces, "implicit", step=step).pow(
-            2
-        ).sum().backward()
-        grads[dtype].append(step.grad.double())
-    for want, got in zip(grads[torch.float64], grads[torch.float32], strict=True):
-        assert float((got - want).abs().max()) <= 1e-5 * float(want.abs().max())
+        y = tc.functional.implicit_diffusion(
+            x.to(dtype), torch.tensor([1.0], dtype=dtype), ops.to(dtype)
+        )
+        assert float(y[-1, 0]) < 1e-3  # (M_ii + t) y = M_ii x with M_ii ~ 1e-6
+        torch.testing.assert_close(y[:-1], torch.ones_like(y[:-1]))  # constants stay
+    pattern = ops.pattern
+    wide = pattern.wide_laplacian(ops.L_values.float())
+    assert float(pattern.diagonal(wide)[-1]) == 1.0
+    rows = torch.zeros(verts.shape[0], dtype=torch.float64).index_add(0, pattern.indices[0], wide)
+    assert float(rows[:-1].abs().max()) <= 1e-14 * float(wide.abs().max())  # rounding: zeros

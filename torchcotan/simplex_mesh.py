@@ -341,7 +341,7 @@ class SimplexMesh:
 
     def shifted_values(self, verts: Tensor, t: float | Tensor, kind: str = "lumped") -> Tensor:
         """Values (nnz,) of ``M + t L`` on the pattern (differentiable w.r.t. verts and t), in
-        float64 whatever verts' precision, with L's rows summing to zero there
+        float64 (float32 on MPS) whatever verts' precision, with L's rows summing to zero there
         (``SparsityPattern.shifted_laplacian``: in float32 they do not, and ``t L`` lifts the
         rounding past M for big t); ``solve`` takes them for right-hand sides of any float
         dtype."""

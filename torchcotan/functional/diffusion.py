@@ -207,13 +207,15 @@ def implicit_diffusion(
         )
         block = flat[..., channels]
         shape = block.shape
-        solved = spd_solve(
-            ops.pattern, values, block.reshape(shape[0], -1), factor=factor, keep=keep
-        ).reshape(shape)
+        # solved in the values' float64 and rounded to x's dtype after the time's gradient,
+        # whose L Y cancels along L's rows for a smooth Y
+        rhs_wide = block.reshape(shape[0], -1).to(wide.dtype)
+        exact = spd_solve(ops.pattern, values, rhs_wide, factor=factor, keep=keep)
+        solved = exact.reshape(shape).to(x.dtype)
         if t.requires_grad:
             # dY_c / dt_c = -(M + t_c L)^{-1} L Y_c, each channel to its own time (same factor)
-            Y = solved.detach().reshape(shape[0], -1).to(wide.dtype)
-            dY = -factor.solve(ops.pattern.matvec(wide, Y)).to(solved.dtype).reshape(shape)
+            LY = ops.pattern.matvec(wide, exact.detach())
+            dY = -factor.solve(LY).to(x.dtype).reshape(shape)
             solved = solved + (t[channels] - t[channels].detach()) * dY
         out = out.index_copy(-1, channels, solved)
     return out if x.ndim == 2 else out.permute(1, 0, 2)

@@ -162,11 +162,14 @@ class _SPDSolve(torch.autograd.Function):
         factor: CholeskyFactor,
         keep: bool,
     ) -> Tensor:
-        X = factor.solve(B).to(B.dtype)
-        ctx.save_for_backward(X, values)
+        exact = factor.solve(B)  # in the factor's precision, which may be wider than B's
+        # the values' gradient sums products of X times L's entries, which cancel along L's
+        # rows: it takes X before rounding to B's dtype (kept only where it is needed)
+        needed = bool(ctx.needs_input_grad[0])  # type: ignore[attr-defined]
+        ctx.save_for_backward(exact if needed else values.new_empty(0), values)
         # keep=False frees the factorisation now and refactors in backward: memory for time
         ctx.factor, ctx.pattern = (factor if keep else None), pattern  # type: ignore[attr-defined]
-        return X
+        return exact.to(B.dtype)
 
     @staticmethod
     @differentiable_once
@@ -176,16 +179,18 @@ class _SPDSolve(torch.autograd.Function):
         if factor is None:
             factor = CholeskyFactor.on_pattern(ctx.pattern, values)
         ctx.factor = None  # a graph kept alive after backward does not keep the factorisation
-        Bbar = factor.solve(Xbar).to(Xbar.dtype)
+        exact = factor.solve(Xbar)
         gvals = None
         if ctx.needs_input_grad[0]:
             rows, cols = ctx.pattern.indices
-            b2, x2 = (Bbar, X) if Bbar.ndim == 2 else (Bbar[:, None], X[:, None])
-            # in the values' precision, which may be wider than B's (shifted_laplacian): the
-            # sum of these times L's values cancels along L's rows
-            b2, x2 = b2.to(values.dtype), x2.to(values.dtype)
+            dtype = torch.promote_types(values.dtype, exact.dtype)
+            b2, x2 = exact.to(dtype), X.to(dtype)
+            if b2.ndim == 1:
+                b2, x2 = b2[:, None], x2[:, None]
             gvals = -(b2.index_select(0, rows) * x2.index_select(0, cols)).sum(-1)
-        return gvals, Bbar if ctx.needs_input_grad[1] else None, None, None, None
+            gvals = gvals.to(values.dtype)
+        Bbar = exact.to(Xbar.dtype) if ctx.needs_input_grad[1] else None
+        return gvals, Bbar, None, None, None
 
 
 def spd_solve(

@@ -139,21 +139,37 @@ class SparsityPattern:
         return values.index_add(0, self.diag_pos, diag.to(values.dtype))
 
     def wide_laplacian(self, L: Tensor) -> Tensor:
-        """A Laplacian's values L (nnz,) on the pattern (each row sums to zero) in float64
-        (float32 on MPS, which has no float64), with the diagonal taken as minus the sum of its
-        row's other entries, so that the rows sum to zero in that precision.
+        """A Laplacian's values L (nnz,) on the pattern in float64 (float32 on MPS, which has
+        no float64), its rows summing to zero there where they did to L's rounding.
 
-        For the implicit solves (``shifted_laplacian``) and products with L next to them:
-        float32 values of L leave row sums of about eps |L_ii|, which ``t L`` lifts past M's
-        entries for long times (a 10k-vertex sphere, t = 1e4: a relative error of 7 in a
-        float32 solve of the diffusion step, 3e-8 from these values), and which dominate ``L Y``
-        for a smooth Y. Differentiable with respect to L's off-diagonal entries (its diagonal
-        entries are not read: no gradient reaches them).
+        For the implicit solves (``shifted_laplacian``) and products with L beside them: float32
+        values of L leave row sums of about eps |L_ii|, which ``t L`` lifts past M's entries for
+        long times (a 10k-vertex sphere, t = 1e4: a relative error of 7 in a float32 solve of
+        the diffusion step, 7e-8 from these values) and which dominate ``L Y`` for a smooth Y.
+        A row whose sum is at that level (at most 64 eps times the sum of its entries' sizes,
+        eps of L's dtype) gets the diagonal entry minus the sum of its other entries; other rows
+        are kept as given (the robust Laplacian's ``L_ii = 1`` at a vertex without edges, an L
+        with a potential term). Differentiable; where a diagonal entry was replaced, its
+        gradient goes to the row's other entries. The row sums are deterministic (a segment
+        sum in CSR order), so that equal inputs give bitwise equal values on every device (the
+        factorisation caches compare them exactly).
         """
         wide = torch.float32 if L.device.type == "mps" else torch.float64
-        off = L.to(wide).index_fill(0, self.diag_pos, 0.0)
-        rowsum = off.new_zeros(self.num_verts).index_add(0, self.indices[0], off)
-        return off.index_add(0, self.diag_pos, -rowsum)
+        Lw = L.to(wide)
+        off = Lw.index_fill(0, self.diag_pos, 0.0)
+        row_sum = self._row_sums(off)
+        diag = Lw[self.diag_pos]
+        size = self._row_sums(Lw.abs().detach())
+        noise = (diag + row_sum).abs().detach() <= 64.0 * torch.finfo(L.dtype).eps * size
+        return off.index_add(0, self.diag_pos, torch.where(noise, -row_sum, diag))
+
+    def _row_sums(self, values: Tensor) -> Tensor:
+        """(V,) the sums of the rows of the matrix with ``values`` (nnz,) (every row holds its
+        diagonal entry): deterministic, also where ``index_add`` is not (CUDA's atomics)."""
+        if values.device.type == "mps" or self.num_verts == 0:  # (segment_reduce takes no rows)
+            return values.new_zeros(self.num_verts).index_add(0, self.indices[0], values)
+        lengths = self.layout_on(values.device).row_ptr.diff()
+        return torch.segment_reduce(values, "sum", lengths=lengths)
 
     def shifted_laplacian(self, base: Tensor, t: Tensor | float, L: Tensor) -> Tensor:
         """Values (nnz,) of ``A + t L`` for the implicit solves, in float64 (``wide_laplacian``)
