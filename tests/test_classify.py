@@ -171,7 +171,7 @@ def test_cli_reports_bad_inputs(
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(np.random.default_rng(0).bytes(300))
     assert main(["evaluate", str(shapes), "--model", str(garbage), "--no-progress"]) == 2
-    assert "as a model file" in capsys.readouterr().err
+    assert "is not a classifier saved by train (not a torch file" in capsys.readouterr().err
     # an --out that cannot be written is refused before any work (training used to end in it)
     for out in (tmp_path, junk / "model.pt"):
         assert main(["train", str(shapes), "--out", str(out), "--no-progress"]) == 2
@@ -237,7 +237,7 @@ def test_cli_train_evaluate_round_trip(
         assert re.search(rf"^  {kind}\s+\d+/2 ", text, re.MULTILINE), text  # per-class lines
     assert main(["evaluate", str(shapes), "--model", str(model), "--all", "--no-progress"]) == 0
     text = capsys.readouterr().out
-    assert "evaluated on 24 all meshes" in text and _accuracy(text) >= 0.75
+    assert "evaluated on all 24 meshes" in text and _accuracy(text) >= 0.75
 
 
 def test_checkpoint_holds_split_and_evaluate_uses_it(
@@ -514,3 +514,32 @@ def test_a_labels_file_that_is_not_utf8_is_named(tmp_path: Path) -> None:
     bom.write_bytes("\ufefffile,category\na.off,cat\n".encode())
     (tmp_path / "a.off").write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
     assert [e.category for e in read_labels(tmp_path, bom)] == ["cat"]
+
+
+@pytest.mark.parametrize("tool", ["classify", "segment"])
+def test_cli_default_labels_are_the_data_folders_not_the_current_ones(
+    tool: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A labels.csv in the current folder (the training folder, say) was read before
+    DATA_DIR/labels.csv: evaluating another folder scored against the wrong labels."""
+    import importlib
+
+    cli = importlib.import_module(f"torchcotan.examples.{tool}.cli")
+    seen: list[object] = []
+
+    def fake_evaluate(data_dir: str, **kwargs: object) -> object:
+        seen.append(kwargs["labels"])
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(cli, "evaluate", fake_evaluate)
+    (tmp_path / "labels.csv").write_text("file,category\n")  # in the current folder
+    monkeypatch.chdir(tmp_path)
+    other = tmp_path / "other"
+    extra = ["--seg", str(tmp_path)] if tool == "segment" else []
+    assert cli.main(["evaluate", str(other), "--model", "m.pt", "--no-progress", *extra]) == 2
+    assert Path(str(seen[-1])) == other / "labels.csv"
+    given = ["--labels", "labels.csv"]  # an explicit relative path is still the current folder's
+    assert (
+        cli.main(["evaluate", str(other), "--model", "m.pt", "--no-progress", *extra, *given]) == 2
+    )
+    assert str(seen[-1]) == "labels.csv"

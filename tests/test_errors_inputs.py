@@ -257,6 +257,12 @@ def test_save_mesh_refuses_what_its_formats_cannot_hold(tmp_path: Path) -> None:
         with pytest.raises(TypeError, match=r"field 'h' must hold integers, float32 or float64"):
             save_mesh(tmp_path / "f.vtu", V, F, fields={"h": bad})
     save_mesh(tmp_path / "f.vtu", V, F, fields={"h": h, "i": h.long()})
+    # a space in a PLY property name wrote a header that no reader parses back
+    V3, F3 = torch.rand(3, 3, dtype=torch.float64), torch.tensor([[0, 1, 2]])
+    with pytest.raises(ValueError, match=r"field names in .ply files must be identifiers"):
+        save_mesh(tmp_path / "f.ply", V3, F3, fields={"my field": h})
+    save_mesh(tmp_path / "f.ply", V3, F3, fields={"my_field": h})
+    assert load_mesh(tmp_path / "f.ply")[0].shape == (3, 3)
 
 
 def test_layer_settings_picture_paths_and_feature_arguments(tmp_path: Path) -> None:

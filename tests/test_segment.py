@@ -224,7 +224,7 @@ def test_bad_input_exits_2(data: Path, tmp_path: Path) -> None:
     rc, _, err = _run(
         "evaluate", str(data / "meshes"), "--seg", str(data / "seg"), "--model", str(garbage)
     )
-    assert rc == 2 and "as a model file" in err
+    assert rc == 2 and "(not a torch file of tensors" in err and "weights_only" not in err
     rc, _, err = _run(
         "train", str(data / "meshes"), "--seg", str(data / "seg"), "--out", str(tmp_path)
     )

@@ -608,6 +608,12 @@ def save_mesh(
             )
         if np.issubdtype(a.dtype, np.inexact) and not np.isfinite(a).all():
             raise ValueError(f"field {name!r} must be finite, got NaN or Inf")
+        if p.suffix.lower() == ".ply" and (not isinstance(name, str) or not name.isidentifier()):
+            # a PLY header line is "property <type> <name>": a space splits it, and the file
+            # cannot be read back
+            raise ValueError(
+                f"field names in .ply files must be identifiers (letters, digits, _), got {name!r}"
+            )
         if p.suffix.lower() == ".ply" and a.ndim == 2:
             point_data.update({f"{name}_{i}": a[:, i] for i in range(a.shape[1])})
         else:

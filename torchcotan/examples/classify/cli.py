@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
+from pathlib import Path
 
 from .config import Config
 from .evaluation import evaluate
@@ -18,8 +19,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--labels",
-        default="labels.csv",
-        help="CSV with a header; relative paths that do not exist are looked up in DATA_DIR (default: labels.csv)",
+        default=None,
+        help="CSV with a header; relative paths that do not exist are looked up in DATA_DIR (default: DATA_DIR/labels.csv)",
     )
     p.add_argument("--file-column", default="file", help="column of mesh paths (default: file)")
     p.add_argument(
@@ -104,7 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run a command; errors in the inputs print a message and return 2."""
     args = build_parser().parse_args(argv)
     common = {
-        "labels": args.labels,
+        # the default is the data folder's file, not one of that name in the current folder
+        "labels": args.labels if args.labels is not None else Path(args.data_dir) / "labels.csv",
         "cache": args.cache,
         "use_cache": not args.no_cache,
         "categories": args.categories.split(",") if args.categories else None,

@@ -95,7 +95,7 @@ def _read_rows(path: Path, file_column: str, category_column: str) -> list[Entry
         missing = [c for c in (file_column, category_column) if c not in columns]
         if missing:
             raise ValueError(
-                f"labels file {str(path)!r} has columns {columns}; expected a file column {file_column!r} and a category column {category_column!r} (missing: {missing}; see --file-column and --category-column)"
+                f"labels file {str(path)!r} has columns {columns}; expected a file column {file_column!r} and a category column {category_column!r} (missing: {missing}; classify takes other names with --file-column and --category-column)"
             )
         entries: list[Entry] = []
         seen: dict[str, int] = {}

@@ -66,12 +66,12 @@ class EvalResult:
     def report(self) -> str:
         """Accuracy, per-class accuracy and the misclassified meshes, as text."""
         which = (
-            "all meshes of the labels file (training meshes included)"
+            f"all {self.total} meshes of the labels file (training meshes included)"
             if self.include_all
-            else f"meshes not used for training ({self._left_out()}; --all includes them)"
+            else f"{self.total} meshes not used for training ({self._left_out()}; --all includes them)"
         )
         lines = [
-            f"evaluated on {self.total} {which}",
+            f"evaluated on {which}",
             f"accuracy: {self.correct}/{self.total} = {self.accuracy:.1%}",
             "per class:",
         ]

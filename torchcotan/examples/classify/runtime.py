@@ -77,9 +77,10 @@ def read_model_file(path: str | os.PathLike[str], fmt: str, what: str) -> dict[s
     try:
         ckpt = torch.load(path, weights_only=True)
     except Exception as err:  # torch.load raises many kinds on a damaged or foreign file
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
+        # not torch's own text: for a foreign file it advises weights_only=False (unsafe)
         raise ValueError(
-            f"cannot read {str(path)!r} as a model file ({type(err).__name__}: {first})"
+            f"{str(path)!r} is not a {what} (not a torch file of tensors and plain values, as "
+            f"`train` saves them; {type(err).__name__})"
         ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != fmt:
         got = ckpt.get("format") if isinstance(ckpt, dict) else type(ckpt).__name__

@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
+from pathlib import Path
 
 from ..classify.cli import add_config_options
 from .config import SegConfig
@@ -19,8 +20,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--labels",
-        default="labels.csv",
-        help="CSV file,category; a relative path that does not exist is looked up in MESH_DIR (default: labels.csv)",
+        default=None,
+        help="CSV file,category; a relative path that does not exist is looked up in MESH_DIR (default: MESH_DIR/labels.csv)",
     )
     p.add_argument(
         "--seg",
@@ -79,7 +80,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run a command; errors in the inputs print a message and return 2."""
     args = build_parser().parse_args(argv)
     common = {
-        "labels": args.labels,
+        # the default is the data folder's file, not one of that name in the current folder
+        "labels": args.labels if args.labels is not None else Path(args.mesh_dir) / "labels.csv",
         "seg_dir": args.seg,
         "cache": args.cache,
         "use_cache": not args.no_cache,
