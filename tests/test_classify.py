@@ -537,7 +537,7 @@ def test_cli_default_labels_are_the_data_folders_not_the_current_ones(
     other = tmp_path / "other"
     extra = ["--seg", str(tmp_path)] if tool == "segment" else []
     assert cli.main(["evaluate", str(other), "--model", "m.pt", "--no-progress", *extra]) == 2
-    assert Path(str(seen[-1])) == other / "labels.csv"
+    assert Path(str(seen[-1])) == other.absolute() / "labels.csv"
     given = ["--labels", "labels.csv"]  # an explicit relative path is still the current folder's
     assert (
         cli.main(["evaluate", str(other), "--model", "m.pt", "--no-progress", *extra, *given]) == 2

@@ -106,7 +106,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     common = {
         # the default is the data folder's file, not one of that name in the current folder
-        "labels": args.labels if args.labels is not None else Path(args.data_dir) / "labels.csv",
+        "labels": args.labels
+        if args.labels is not None
+        else Path(args.data_dir).absolute() / "labels.csv",
         "cache": args.cache,
         "use_cache": not args.no_cache,
         "categories": args.categories.split(",") if args.categories else None,
