@@ -95,6 +95,22 @@ def test_truncated_off_vertex_list_and_face_line(tmp_path: Path) -> None:
         load_mesh(path)
 
 
+def test_off_with_more_faces_than_declared_warns_and_binary_off_is_named(
+    tmp_path: Path,
+) -> None:
+    """Lines past the declared faces were dropped without a word; "OFF BINARY" was refused as
+    a bad count line."""
+    path = tmp_path / "more.off"
+    path.write_text(_off(SQUARE, TRIS.tolist()).replace("OFF\n5 2 0", "OFF\n5 1 0"))
+    with pytest.warns(MeshFileWarning, match=r"more\.off' holds 1 more lines after the 1 faces"):
+        _, faces = load_mesh(path)
+    assert faces.shape == (1, 3)
+    binary = tmp_path / "bin.off"
+    binary.write_text("OFF BINARY\n")
+    with pytest.raises(ValueError, match=r"binary OFF is not read here"):
+        load_mesh(binary)
+
+
 def test_off_header_variants_and_colours(tmp_path: Path) -> None:
     # counts on the OFF line, comments, blank lines, per-face colours after the indices
     text = "OFF 5 2 0\n# a comment\n\n" + "\n".join(" ".join(map(str, v)) for v in SQUARE)

@@ -114,13 +114,15 @@ class _Read(NamedTuple):
     cells: dict[str, int]
     used: str
     merged_corners: int = 0
+    suspect: tuple[str, ...] = ()  # what to warn about (MeshFileWarning), after the readers
 
 
 def read_mesh(path: str | os.PathLike[str], dtype: torch.dtype = torch.float64) -> MeshFile:
     """Read a simplicial mesh and report what the file holds (see ``load_mesh``).
 
     Warns:
-        MeshFileWarning: the file lists the same simplex more than once.
+        MeshFileWarning: the file lists the same simplex more than once, or (OFF) holds more
+            lines than its header declares.
     """
     return _read_mesh(Path(path), dtype)
 
@@ -171,6 +173,8 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
         duplicate_simplices=duplicate_simplices,
         merged_corners=found.merged_corners,
     )
+    for text in found.suspect:
+        warnings.warn(text, MeshFileWarning, stacklevel=3)
     if duplicate_simplices:
         warnings.warn(
             f"{str(p)!r} lists {duplicate_simplices} duplicate simplices (the vertices of an "
@@ -328,6 +332,8 @@ def _read_off(p: Path) -> _Read:
         if not body:
             raise _cannot_parse(p, "the counts of vertices and faces are missing")
         counts, body = body[0][1].split(), body[1:]
+    if counts[0].upper() == "BINARY":
+        raise _cannot_parse(p, "binary OFF is not read here: convert it to text OFF")
     try:
         V, F = int(counts[0]), int(counts[1])
     except (ValueError, IndexError):
@@ -340,9 +346,15 @@ def _read_off(p: Path) -> _Read:
         raise ValueError(f"{str(p)!r} declares {V} vertices but holds {len(body)}")
     if len(body) < V + F:
         raise ValueError(f"{str(p)!r} declares {F} faces but holds {len(body) - V}")
+    suspect: tuple[str, ...] = ()
+    if len(body) > V + F:  # what a wrong face count in the header leaves out
+        suspect = (
+            f"{str(p)!r} holds {len(body) - V - F} more lines after the {F} faces its header "
+            "declares: they are ignored (is the header's face count right?)",
+        )
     verts = _off_vertices(p, body[:V])
     faces = _off_faces(p, body[V : V + F])
-    return _Read(verts, faces, {"triangle": F}, "triangle")
+    return _Read(verts, faces, {"triangle": F}, "triangle", suspect=suspect)
 
 
 def _off_vertices(p: Path, rows: list[tuple[int, str]]) -> np.ndarray:
