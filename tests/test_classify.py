@@ -164,6 +164,12 @@ def test_cli_reports_bad_inputs(
     assert "labels file not found" in capsys.readouterr().err
     assert main(["evaluate", str(shapes), "--model", str(tmp_path / "no.pt"), "--no-progress"]) == 2
     assert "model file not found" in capsys.readouterr().err
+    # one category: a classifier that learns nothing, trained without a word before
+    one = ["train", str(shapes), "--categories", "torus", "--out", str(tmp_path / "m.pt")]
+    assert main([*one, "--no-progress"]) == 2
+    assert "at least 2 categories; the labels name only ['torus']" in capsys.readouterr().err
+    assert main(["evaluate", str(shapes), "--model", str(tmp_path / "no.pt"), "--no-progress"]) == 2
+    assert "model file not found" in capsys.readouterr().err
     junk = tmp_path / "junk.pt"
     torch.save({"something": 1}, junk)
     assert main(["evaluate", str(shapes), "--model", str(junk)]) == 2

@@ -257,6 +257,8 @@ def test_save_mesh_refuses_what_its_formats_cannot_hold(tmp_path: Path) -> None:
         with pytest.raises(TypeError, match=r"field 'h' must hold integers, float32 or float64"):
             save_mesh(tmp_path / "f.vtu", V, F, fields={"h": bad})
     save_mesh(tmp_path / "f.vtu", V, F, fields={"h": h, "i": h.long()})
+    with pytest.raises(ValueError, match=r"simplices must hold at least one simplex"):
+        save_mesh(tmp_path / "none.off", V[:, :3], F[:0])  # load_mesh refused what it wrote
     # a space in a PLY property name wrote a header that no reader parses back
     V3, F3 = torch.rand(3, 3, dtype=torch.float64), torch.tensor([[0, 1, 2]])
     with pytest.raises(ValueError, match=r"field names in .ply files must be identifiers"):

@@ -587,6 +587,10 @@ def save_mesh(
         raise ValueError(f"mesh files hold lines, triangles or tetrahedra; got n = {n} simplices")
     if not np.issubdtype(s.dtype, np.integer):
         raise TypeError(f"simplices must hold integer vertex indices, got {s.dtype}")
+    if s.shape[0] == 0:  # the file would be one that load_mesh refuses
+        raise ValueError(
+            "simplices must hold at least one simplex: a mesh file without any is empty"
+        )
     if s.size and (int(s.min()) < 0 or int(s.max()) >= v.shape[0]):
         bad = int(s.min()) if int(s.min()) < 0 else int(s.max())
         raise ValueError(

@@ -158,6 +158,10 @@ def train(
         data_dir, labels, file_column, category_column, categories, max_per_category
     )
     names = sorted({e.category for e in entries})
+    if len(names) < 2:  # a one-class classifier learns nothing (its loss is 0 from the start)
+        raise ValueError(
+            f"classification needs meshes of at least 2 categories; the labels name only {names}"
+        )
     train_entries, test_entries = split_per_category(entries, config.test_fraction, config.seed)
     held = (
         f"{len(test_entries)} held out"
