@@ -119,6 +119,11 @@ def check_int(value: Any, name: str) -> int:
         raise TypeError(f"{name} must be an int, got {_describe(value)}") from None
 
 
+def widest_float(device: torch.device) -> torch.dtype:
+    """The widest float dtype the device computes in: float64, float32 on MPS (no float64)."""
+    return torch.float32 if device.type == "mps" else torch.float64
+
+
 def check_not_meta(x: Tensor, name: str) -> None:
     """A ValueError for a tensor on the 'meta' device (no values: every check would fail deep
     inside with torch's message)."""

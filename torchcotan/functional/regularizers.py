@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .._checks import check_int
+from .._checks import check_int, widest_float
 from ..simplex_mesh import SimplexMesh
 from ._mesh import as_mesh
 
@@ -83,14 +83,10 @@ def _residual(mesh: SimplexMesh, verts: Tensor, geometry: Tensor, method: str) -
     return -Lx * scale[:, None]
 
 
-def _accumulation_dtype(t: Tensor) -> torch.dtype:
-    return torch.float32 if t.device.type == "mps" else torch.float64  # MPS has no float64
-
-
 def _mean_per_mesh(
     per_vertex: Tensor, vert_to_mesh: Tensor | None, num_meshes: int | None
 ) -> Tensor:
-    acc = per_vertex.to(_accumulation_dtype(per_vertex))
+    acc = per_vertex.to(widest_float(per_vertex.device))
     if num_meshes is not None:
         num_meshes = check_int(num_meshes, "num_meshes")
         if vert_to_mesh is None:

@@ -13,6 +13,7 @@ from torch.autograd.function import FunctionCtx
 
 from .. import _backend
 from .._autograd import differentiable_once
+from .._checks import widest_float
 from ..kernels.layout import RowLayout
 
 
@@ -147,15 +148,14 @@ class SparsityPattern:
         long times (a 10k-vertex sphere, t = 1e4: a relative error of 7 in a float32 solve of
         the diffusion step, 7e-8 from these values) and which dominate ``L Y`` for a smooth Y.
         A row whose sum is at that level (at most 64 eps times the sum of its entries' sizes,
-        eps of L's dtype) gets the diagonal entry minus the sum of its other entries; other rows
+        eps of L's dtype) gets minus the sum of its other entries as its diagonal; other rows
         are kept as given (the robust Laplacian's ``L_ii = 1`` at a vertex without edges, an L
         with a potential term). Differentiable; where a diagonal entry was replaced, its
         gradient goes to the row's other entries. The row sums are deterministic (a segment
         sum in CSR order), so that equal inputs give bitwise equal values on every device (the
         factorisation caches compare them exactly).
         """
-        wide = torch.float32 if L.device.type == "mps" else torch.float64
-        Lw = L.to(wide)
+        Lw = L.to(widest_float(L.device))
         off = Lw.index_fill(0, self.diag_pos, 0.0)
         row_sum = self._row_sums(off)
         diag = Lw[self.diag_pos]
