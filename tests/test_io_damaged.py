@@ -219,9 +219,36 @@ def test_duplicate_tetrahedra(tmp_path: Path) -> None:
         assert read_mesh(path).duplicate_simplices == 5
 
 
+@pytest.mark.parametrize("suffix", [".off", ".obj", ".ply", ".vtu"])
+def test_simplices_repeating_a_vertex_warn_and_are_counted(tmp_path: Path, suffix: str) -> None:
+    faces = [[0, 1, 2], [0, 2, 3], [1, 1, 2], [3, 0, 3]]  # the last two repeat a corner
+    path = tmp_path / f"corner{suffix}"
+    if suffix == ".off":
+        path.write_text(_off(SQUARE, faces))
+    elif suffix == ".obj":
+        path.write_text(_obj(SQUARE, faces))
+    else:
+        save_mesh(path, torch.from_numpy(SQUARE), torch.tensor(faces))
+    with pytest.warns(MeshFileWarning, match=rf"corner\{suffix}' lists 2 simplices that repeat"):
+        m = read_mesh(path)
+    assert m.repeated_corners == 2 and "2 simplices repeating a vertex" in m.report
+    assert m.duplicate_simplices == 0 and m.simplices.tolist() == faces  # kept as listed
+
+
+def test_a_tetrahedron_repeating_a_vertex_warns(tmp_path: Path) -> None:
+    verts, tets = load_mesh(DATA / "octopus-low.mesh")
+    flat = tets[:3].clone()
+    flat[:, 3] = flat[:, 0]
+    path = tmp_path / "flat.vtu"
+    save_mesh(path, verts, torch.cat([tets, flat]))
+    with pytest.warns(MeshFileWarning, match="lists 3 simplices that repeat a vertex"):
+        assert read_mesh(path).repeated_corners == 3
+
+
 def test_clean_files_do_not_warn(no_warnings: None) -> None:
     for name in ("spot.obj", "bunny.off", "octopus-low.mesh"):
-        assert read_mesh(DATA / name).duplicate_simplices == 0
+        m = read_mesh(DATA / name)
+        assert m.duplicate_simplices == 0 and m.repeated_corners == 0
 
 
 # ----------------------------------------------------------------------------- non-finite
@@ -340,14 +367,31 @@ def test_a_byte_order_mark_is_not_part_of_the_first_line(tmp_path: Path) -> None
     assert load_mesh(off)[1].tolist() == [[0, 1, 2]]
 
 
-@pytest.mark.parametrize("suffix", [".ply", ".vtk", ".mesh", ".vtu"])
-def test_an_empty_file_read_by_meshio_raises_instead_of_exiting(
-    tmp_path: Path, suffix: str
-) -> None:
+@pytest.mark.parametrize(
+    "suffix", [".ply", ".vtk", ".mesh", ".vtu", ".msh", ".inp", ".obj", ".off", ".stl"]
+)
+def test_an_empty_file_is_named_empty(tmp_path: Path, suffix: str) -> None:
     path = tmp_path / f"empty{suffix}"
     path.write_bytes(b"")
-    with pytest.raises(ValueError, match="empty"):  # meshio's reader calls sys.exit(1)
+    with pytest.raises(ValueError, match=r"empty\..*could not be parsed .*the file is empty"):
+        load_mesh(path)  # meshio's readers called sys.exit(1) on some
+
+
+@pytest.mark.parametrize(
+    ("suffix", "reason"),
+    [(".ply", "Expected ply"), (".vtu", "vtu reader"), (".vtk", "VTK header"), (".msh", "gmsh")],
+)
+def test_garbage_read_by_meshio_gives_its_reason_and_prints_nothing(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str], suffix: str, reason: str
+) -> None:
+    path = tmp_path / f"garbage{suffix}"
+    path.write_text("not a mesh at all\n")
+    with pytest.raises(ValueError, match="could not be parsed") as err:
         load_mesh(path)
+    assert reason in str(err.value)
+    assert "SystemExit" not in str(err.value)
+    out, errors = capfd.readouterr()  # meshio.read printed its reasons and exited
+    assert out == "" and errors == ""
 
 
 @pytest.mark.parametrize("suffix", [".obj", ".off"])

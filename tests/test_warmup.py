@@ -119,8 +119,12 @@ def test_compile_kernels_covers_parallel_training_steps() -> None:
 
 
 def test_compile_command(capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["compile", "--quiet"]) == 0
+    assert main(["compile"]) == 0
     printed = capsys.readouterr().out
     assert "numba kernels compiled or loaded" in printed
     for step in ("operators", "backward passes", "DiffusionNet"):
         assert step in printed
+    assert main(["compile", "--quiet"]) == 0  # the total only, no progress bar
+    out, err = capsys.readouterr()
+    assert len(out.splitlines()) == 1 and "numba kernels compiled or loaded" in out
+    assert err == ""

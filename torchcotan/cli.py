@@ -250,7 +250,9 @@ def _parser() -> argparse.ArgumentParser:
         "(about 0.4 s for a first compute_operators) instead of compiling on first use (5-8 s "
         "on one core).",
     )
-    comp.add_argument("--quiet", action="store_true", help="no progress bar")
+    comp.add_argument(
+        "--quiet", action="store_true", help="no progress bar, no per-kernel times: the total only"
+    )
     return parser
 
 
@@ -258,8 +260,9 @@ def _compile(args: argparse.Namespace) -> int:
     from .warmup import compile_kernels
 
     seconds = compile_kernels(progress=not args.quiet)
-    for name, s in seconds.items():
-        print(f"{s:7.1f} s  {name}")
+    if not args.quiet:
+        for name, s in seconds.items():
+            print(f"{s:7.1f} s  {name}")
     print(f"numba kernels compiled or loaded in {sum(seconds.values()):.1f} s (cached on disk)")
     return 0
 

@@ -53,7 +53,8 @@ _FORMAT_NAMES = {
 
 
 class MeshFileWarning(UserWarning):
-    """A mesh file that was read but holds something suspect (the same simplex listed twice)."""
+    """A mesh file that was read but holds something suspect (the same simplex listed twice, a
+    simplex repeating a vertex)."""
 
 
 def sample_mesh_path() -> Path:
@@ -77,6 +78,8 @@ class MeshFile:
             (kept: their area or volume counts twice; reading warns with ``MeshFileWarning``).
         merged_corners: STL only, which stores every triangle's corners apart: the corners in the
             file, merged by position into the V vertices (0: nothing merged).
+        repeated_corners: simplices that list one vertex more than once (kept: they have zero
+            volume and add nothing to L or M; reading warns with ``MeshFileWarning``).
     """
 
     verts: Tensor
@@ -87,6 +90,7 @@ class MeshFile:
     duplicate_verts: int = 0
     duplicate_simplices: int = 0
     merged_corners: int = 0
+    repeated_corners: int = 0
 
     @property
     def report(self) -> str:
@@ -101,6 +105,8 @@ class MeshFile:
             text += f"; {self.duplicate_verts} duplicate vertices (at an earlier vertex's position)"
         if self.duplicate_simplices:
             text += f"; {self.duplicate_simplices} duplicate simplices"
+        if self.repeated_corners:
+            text += f"; {self.repeated_corners} simplices repeating a vertex"
         if self.merged_corners:
             text += (
                 f"; STL: {self.merged_corners} corners merged into {self.verts.shape[0]} vertices"
@@ -121,8 +127,8 @@ def read_mesh(path: str | os.PathLike[str], dtype: torch.dtype = torch.float64) 
     """Read a simplicial mesh and report what the file holds (see ``load_mesh``).
 
     Warns:
-        MeshFileWarning: the file lists the same simplex more than once, or (OFF) holds more
-            lines than its header declares.
+        MeshFileWarning: the file lists the same simplex more than once or a simplex that repeats
+            a vertex, or (OFF) holds more lines than its header declares.
     """
     return _read_mesh(Path(path), dtype)
 
@@ -134,6 +140,8 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
     if not p.is_file():
         raise FileNotFoundError(f"mesh file not found: {str(p)!r}")
     suffix = p.suffix.lower()
+    if p.stat().st_size == 0:
+        raise _cannot_parse(p, "the file is empty (0 bytes)")
     # the readers' own warnings (trimesh casting NaN positions) would only precede our errors
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -156,7 +164,9 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
             f"(found {int(simplices.min())}..{int(simplices.max())})"
         )
     V, S = verts.shape[0], simplices.shape[0]
-    duplicate_simplices = S - np.unique(np.sort(simplices, axis=1), axis=0).shape[0]
+    ordered = np.sort(simplices, axis=1)
+    duplicate_simplices = S - np.unique(ordered, axis=0).shape[0]
+    repeated_corners = int((ordered[:, 1:] == ordered[:, :-1]).any(axis=1).sum())
     positions = torch.from_numpy(verts).to(dtype)
     if not bool(torch.isfinite(positions).all()):
         raise ValueError(
@@ -172,6 +182,7 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
         duplicate_verts=V - np.unique(verts, axis=0).shape[0],
         duplicate_simplices=duplicate_simplices,
         merged_corners=found.merged_corners,
+        repeated_corners=repeated_corners,
     )
     for text in found.suspect:
         warnings.warn(text, MeshFileWarning, stacklevel=3)
@@ -179,6 +190,13 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
         warnings.warn(
             f"{str(p)!r} lists {duplicate_simplices} duplicate simplices (the vertices of an "
             "earlier simplex, in any order): their area or volume counts twice",
+            MeshFileWarning,
+            stacklevel=3,
+        )
+    if repeated_corners:
+        warnings.warn(
+            f"{str(p)!r} lists {repeated_corners} simplices that repeat a vertex (such as a "
+            "face 7 7 9): they have zero area or volume and add nothing to the operators",
             MeshFileWarning,
             stacklevel=3,
         )
@@ -215,7 +233,8 @@ def load_mesh(
             not finite, indices out of range.
 
     Warns:
-        MeshFileWarning: the same simplex listed twice (in any vertex order).
+        MeshFileWarning: the same simplex listed twice (in any vertex order), a simplex that
+            repeats a vertex, more lines than an OFF header declares.
     """
     m = _read_mesh(Path(path), dtype)
     return m.verts, m.simplices
@@ -494,13 +513,16 @@ def _read_meshio(p: Path) -> _Read:
     if p.suffix.lower() == ".xdmf":
         _need_h5py("reading")
     try:
-        m = meshio.read(p)
-    except (Exception, SystemExit) as err:  # ReadError, ValueError, KeyError on bad files; and
-        # meshio's reader calls sys.exit(1) on some (an empty .ply, .vtk or .mesh)
+        m = _meshio_read(p)
+    except (Exception, SystemExit) as err:  # ReadError, ValueError, KeyError on bad files
+        if isinstance(err, meshio.ReadError):
+            why = str(err)
+        else:
+            why = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
         if p.suffix.lower() in _FORMAT_NAMES:
-            raise _cannot_parse(p, f"{type(err).__name__}: {err}") from err
+            raise _cannot_parse(p, f"meshio: {why}") from err
         raise ValueError(
-            f"cannot read {str(p)!r} as a mesh (supported: {sorted(MESH_SUFFIXES)}): {err}"
+            f"cannot read {str(p)!r} as a mesh (supported: {sorted(MESH_SUFFIXES)}): {why}"
         ) from err
     cells: dict[str, int] = {}
     dims: dict[str, int] = {}
@@ -523,6 +545,26 @@ def _read_meshio(p: Path) -> _Read:
     simplices = np.concatenate([c.data for c in m.cells if c.type == used and len(c.data)])
     verts = np.asarray(m.points, dtype=np.float64)
     return _Read(verts, simplices.astype(np.int64), cells, used)
+
+
+def _meshio_read(p: Path) -> Any:
+    """``meshio.read(p)`` without its console output: meshio.read prints why each reader
+    failed and calls ``sys.exit(1)`` (a .ply or .vtu that is not one); here each format the
+    suffix may hold is tried with its own reader (``meshio.ply.read``, ...) and the readers'
+    reasons make one ``meshio.ReadError``."""
+    import meshio
+
+    formats = meshio.extension_to_filetypes.get(p.suffix.lower(), [])
+    readers = [getattr(meshio, f, None) for f in formats]
+    if not formats or any(not callable(getattr(r, "read", None)) for r in readers):
+        return meshio.read(p)  # a format without a reader module of its name: meshio decides
+    reasons = []
+    for fmt, reader in zip(formats, readers, strict=True):
+        try:
+            return reader.read(str(p))  # type: ignore[union-attr]
+        except meshio.ReadError as err:
+            reasons.append(f"as {fmt}: {err}" if str(err) else f"its {fmt} reader failed")
+    raise meshio.ReadError("; ".join(reasons))
 
 
 def _non_simplex(p: Path, n: int, used: str, count: int, others: dict[str, int]) -> ValueError:

@@ -166,8 +166,8 @@ def prepare(
     if suspect:  # one summary instead of a warning per mesh (74 SHREC 2007 files repeat faces)
         shown = ", ".join(suspect[:5]) + (" ..." if len(suspect) > 5 else "")
         warnings.warn(
-            f"{len(suspect)} of {len(entries)} meshes list the same simplex twice (kept as "
-            f"given): {shown}",
+            f"{len(suspect)} of {len(entries)} meshes list the same simplex twice or a simplex "
+            f"that repeats a vertex (kept as given): {shown}",
             MeshFileWarning,
             stacklevel=2,
         )

@@ -168,8 +168,8 @@ def prepare(
         samples.append(sample)
     if suspect:
         warnings.warn(
-            f"{suspect} of {len(entries)} meshes list a face twice ("
-            + ("kept as given)" if config.robust else "the copies are dropped)"),
+            f"{suspect} of {len(entries)} meshes list a face twice or a face that repeats a "
+            "vertex (" + ("kept as given)" if config.robust else "the cleaning drops them)"),
             MeshFileWarning,
             stacklevel=2,
         )
