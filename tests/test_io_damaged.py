@@ -474,3 +474,19 @@ def test_ascii_stl_cut_short_is_said(tmp_path: Path) -> None:
         ValueError, match=r"ASCII STL cut short or malformed: 3 facets, 2 'endfacet'"
     ):
         load_mesh(tmp_path / "cut.stl")
+
+
+@pytest.mark.parametrize("suffix", [".vtu", ".vtk", ".off", ".ply", ".msh", ".mesh", ".inp"])
+def test_flat_positions_are_written_without_console_output(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str], suffix: str
+) -> None:
+    verts = torch.from_numpy(SQUARE[:4, :2].copy())  # m = 2
+    path = tmp_path / f"flat{suffix}"
+    save_mesh(path, verts, torch.from_numpy(TRIS))
+    out, err = capfd.readouterr()  # meshio printed "VTU requires 3D points" for .vtu, .vtk
+    assert out == "" and err == ""
+    back, tris = load_mesh(path)
+    assert tris.tolist() == TRIS.tolist()
+    keeps_m = suffix in (".mesh", ".inp")  # the formats that store the dimension
+    assert back.shape == ((4, 2) if keeps_m else (4, 3))
+    assert torch.equal(back[:, :2], verts) and (keeps_m or bool((back[:, 2] == 0).all()))

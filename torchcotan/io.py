@@ -588,6 +588,8 @@ def _need_h5py(doing: str) -> None:
 
 
 _TRIANGLE_ONLY = {".off", ".stl", ".ply", ".obj"}  # surface formats: no lines or tets
+# formats whose points have 3 coordinates: fewer are written with zeros after them
+_THREE_D_POINTS = {".ply", ".obj", ".off", ".stl", ".vtu", ".vtk"}
 _TWO_OR_THREE_D = {".vtk", ".msh"}  # m = 1 or m > 3: files meshio cannot read back
 
 
@@ -603,7 +605,9 @@ def save_mesh(
         path: the file; its suffix picks the format. Fields need a format that stores point
             data: ``.vtu``, ``.vtk``, ``.ply`` or ``.xdmf`` (``.ply`` stores scalars,
             so a (V, C) field becomes C columns ``name_0 .. name_{C-1}``).
-        verts: (V, m) positions; simplices: (S, n + 1) with n = 1, 2 or 3.
+        verts: (V, m) positions; simplices: (S, n + 1) with n = 1, 2 or 3. With m < 3 every
+            format but ``.mesh`` and ``.inp`` (which store m) writes the missing coordinates as
+            zeros: such a file reads back as (V, 3) positions.
         fields: ``{name: (V,) or (V, C) array}``.
 
     Raises:
@@ -697,7 +701,7 @@ def save_mesh(
             f"{suffix} files hold 2 or 3 coordinates per vertex, got verts of shape {v.shape} "
             f"(m = {v.shape[1]}): write them to one of .vtu, .mesh or .inp"
         )
-    if v.shape[1] < 3 and p.suffix.lower() in {".ply", ".obj", ".off", ".stl"}:
+    if v.shape[1] < 3 and suffix in _THREE_D_POINTS:  # (meshio printed a warning for .vtu)
         v = np.concatenate([v, np.zeros((v.shape[0], 3 - v.shape[1]))], axis=1)
     index_type = np.int32 if p.suffix.lower() == ".ply" else np.int64  # PLY has no int64
     mesh = meshio.Mesh(v, [(_SIMPLEX_CELLS[n], s.astype(index_type))], point_data=point_data)
