@@ -86,6 +86,12 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
 
     Returns (sqrt det G, status) with status 0 valid, 1 degenerate, 2 not realisable
     (a squared height clearly negative: the Cayley-Menger / triangle inequalities fail).
+
+    The pivot ``acc`` is the squared height of vertex j + 1 over the earlier edges; it counts
+    as zero (degenerate) up to ``4 tol eta_j`` (``_height_noise``): the squared lengths carry
+    rounding of relative size tol, which the Schur complement amplifies by the coordinates of
+    e_j along the earlier edges (a flat tetrahedron on a thin triangle: measured against
+    ``16 tol |e_j|^2`` alone, its noise passed for a height, and its weights were 1e6).
     """
     n = R.shape[0]
     sqrtdet = 1.0
@@ -104,9 +110,10 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
             if i < j:
                 R[i, j] = acc / R[i, i] if R[i, i] > 0.0 else 0.0
             else:
-                if acc < -neg_tol * gjj:
+                noise = 4.0 * tol * _height_noise(sq, pair_index, R, j, gjj)
+                if acc < -max(neg_tol * gjj, noise):
                     return 0.0, _INVALID
-                if acc <= 16.0 * tol * gjj or gjj <= 0.0:
+                if acc <= noise or gjj <= 0.0:
                     status = _DEGENERATE
                     R[j, j] = 0.0
                 else:
@@ -115,6 +122,43 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
         for i in range(j + 1, n):
             R[i, j] = 0.0
     return sqrtdet, status
+
+
+@nb.njit(cache=True, inline="always", error_model="numpy")
+def _height_noise(sq, pair_index, R, j, gjj) -> float:  # type: ignore[no-untyped-def]
+    """How far rounding of the squared lengths can move pivot j of ``_cholesky_from_sq_lengths``
+    (the squared height of e_j over e_0 .. e_{j-1}), in units of their relative rounding:
+
+        eta_j = |e_j|^2 + 2 sum_a |y_a| M_aj^2 + sum_ab |y_a| |y_b| M_ab^2,
+
+    y the coordinates of e_j along the earlier edges (``R_j y = R[:j, j]``, R_j the leading
+    j x j block) and ``M_ab = max(|e_a|, |e_b|)``: the first-order change of the Schur complement
+    ``G_jj - g^T G_j^{-1} g`` when every Gram entry ``G_ab`` moves by its rounding, at most
+    about ``M_ab^2`` times the lengths' (a flat simplex's computed pivot stayed within 1.7 eps
+    eta_j in 12,000 random and grid cases, and up to 1e6 eps |e_j|^2 on thin earlier pivots).
+    ``|e_j|^2`` where an earlier pivot is zero (the simplex is degenerate then anyway). y is
+    kept in R's zero lower triangle, row j, and cleared."""
+    if j == 0 or gjj <= 0.0:
+        return gjj
+    for a in range(j - 1, -1, -1):
+        if R[a, a] <= 0.0:
+            for c in range(j):
+                R[j, c] = 0.0
+            return gjj
+        acc = R[a, j]
+        for b in range(a + 1, j):
+            acc -= R[a, b] * R[j, b]
+        R[j, a] = acc / R[a, a]
+    eta = gjj
+    for a in range(j):
+        la = max(sq[pair_index[0, a + 1]], gjj)
+        eta += 2.0 * abs(R[j, a]) * la
+        for b in range(j):
+            lab = max(sq[pair_index[0, a + 1]], sq[pair_index[0, b + 1]])
+            eta += abs(R[j, a]) * abs(R[j, b]) * lab
+    for a in range(j):
+        R[j, a] = 0.0
+    return eta
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")

@@ -147,6 +147,30 @@ def _local_volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar
     return pbar.to(verts.dtype)
 
 
+def _height_noise(
+    sq: Tensor, pidx: tuple[tuple[int, ...], ...], R: Tensor, j: int, gjj: Tensor
+) -> Tensor:
+    """The numba kernel's ``_height_noise`` for every simplex: ``eta_j = |e_j|^2 + 2 sum_a
+    |y_a| M_aj^2 + sum_ab |y_a| |y_b| M_ab^2``, y solving ``R[:j, :j] y = R[:j, j]``, M_ab the
+    longer of e_a, e_b (``|e_j|^2`` where an earlier pivot is zero)."""
+    if j == 0:
+        return gjj
+    usable = (gjj > 0) & (torch.diagonal(R[..., :j, :j], dim1=-2, dim2=-1) > 0).all(-1)
+    y: list[Tensor] = [gjj.new_zeros(())] * j
+    for a in range(j - 1, -1, -1):
+        acc = R[..., a, j]
+        for b in range(a + 1, j):
+            acc = acc - R[..., a, b] * y[b]
+        y[a] = torch.where(usable, acc / R[..., a, a].clamp_min(1e-300), 0.0).abs()
+    lengths = [sq[..., pidx[0][a + 1]] for a in range(j)]
+    eta = gjj
+    for a in range(j):
+        eta = eta + 2.0 * y[a] * torch.maximum(lengths[a], gjj)
+        for b in range(j):
+            eta = eta + y[a] * y[b] * torch.maximum(lengths[a], lengths[b])
+    return torch.where(usable, eta, gjj)
+
+
 def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
     """R (upper) with G = R^T R; sqrt(det G); status (0 valid, 1 degenerate, 2 not realisable)."""
     pidx = pair_index_table(n)
@@ -168,8 +192,9 @@ def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, T
                 rii = R[..., i, i]
                 R[..., i, j] = torch.where(rii > 0, acc / rii.clamp_min(1e-300), 0.0)
             else:
-                bad = acc < -neg_tol * gjj
-                flat = (acc <= 16.0 * tol * gjj) | (gjj <= 0)
+                noise = 4.0 * tol * _height_noise(sq, pidx, R, j, gjj)
+                bad = acc < -torch.maximum(neg_tol * gjj, noise)
+                flat = (acc <= noise) | (gjj <= 0)
                 status = torch.where(bad, 2, torch.where(flat & (status == 0), 1, status)).to(
                     torch.int8
                 )
