@@ -161,3 +161,26 @@ def test_implicit_smoothing_of_float32_meshes_far_from_unit_size(n: int, scale: 
         (verts * scale).float(), simplices, method="implicit", iterations=2
     )
     torch.testing.assert_close(got.double() / scale, want, rtol=0, atol=1e-5)
+
+
+def test_an_empty_batch_gives_empty_results(backend: str) -> None:
+    """(0, V, m) positions: every batched call returns its empty result (two raised from deep
+    inside: the Voronoi mass's reshape and the Laplacian product's stack)."""
+    verts, tris = kuhn_mesh(2, k=2)
+    V = verts.shape[0]
+    none = verts[None][:0].clone().requires_grad_(True)
+    for kind in ("lumped", "full", "voronoi"):
+        assert tc.mass_matrix(none, tris, kind).shape == (0, V, V)
+    assert tc.cotan_laplacian(none, tris).shape == (0, V, V)
+    assert tc.simplex_volumes(none, tris).shape == (0, tris.shape[0])
+    for X in (torch.ones(V, 2, dtype=verts.dtype), torch.ones(0, V, 2, dtype=verts.dtype)):
+        X.requires_grad_(True)
+        Y = tc.apply_laplacian(none, tris, X)
+        assert Y.shape == (0, V, 2) and Y.dtype == verts.dtype
+        Y.sum().backward()
+        assert X.grad is not None and X.grad.shape == X.shape and not bool(X.grad.any())
+    sq = tc.squared_edge_lengths(none, tris)
+    assert tc.cotan_weights_intrinsic(sq, tris)[1].shape == (0, 16)
+    assert tc.cotan_laplacian_intrinsic(sq, tris).shape == (0, V, V)
+    with pytest.raises(ValueError, match="batch size 0 but verts has batch size 2"):
+        tc.apply_laplacian(verts.expand(2, V, 2), tris, torch.ones(0, V, 2, dtype=verts.dtype))

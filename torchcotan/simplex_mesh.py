@@ -151,7 +151,7 @@ class SimplexMesh:
         local = ka.IntrinsicPairWeights.apply(sq, self.n, degeneracy_tol(sq.dtype))
         B = local.shape[0]
         w = local.new_zeros((B, self.num_edges + 1))
-        w = w.index_add(1, self.pair_edges.reshape(-1), local.reshape(B, -1))[:, : self.num_edges]
+        w = w.index_add(1, self.pair_edges.reshape(-1), local.flatten(1))[:, : self.num_edges]
         return w if batched else w[0]
 
     def simplex_volumes_intrinsic(self, sq_lengths: Tensor) -> Tensor:
@@ -231,7 +231,7 @@ class SimplexMesh:
         mixed = torch.where(obtuse, area[..., None] / 2, area[..., None] / 4)
         local = torch.where(any_obtuse, mixed, vor)
         out = local.new_zeros((local.shape[0], self.num_verts))
-        return out.index_add(1, self.simplices.reshape(-1), local.reshape(local.shape[0], -1))
+        return out.index_add(1, self.simplices.reshape(-1), local.flatten(1))  # B = 0 too
 
     def _diagonal_mass(self, v: Tensor, vol: Tensor, kind: str) -> Tensor:
         return self._voronoi(v) if kind == "voronoi" else self._lumped(vol)

@@ -242,7 +242,7 @@ def edge_weights(
     w, _ = _pair_weights_and_volumes(verts, simplices, tol)
     B = verts.shape[0]
     out = w.new_zeros((B, num_edges + 1))
-    out.index_add_(1, pair_edge.reshape(-1), w.reshape(B, -1))
+    out.index_add_(1, pair_edge.reshape(-1), w.flatten(1))  # B = 0 too
     return out[:, :num_edges]
 
 

@@ -424,9 +424,12 @@ class _LaplacianMatmul(torch.autograd.Function):
 
 
 def _csr_matmul(pattern: SparsityPattern, w: Tensor, X: Tensor) -> Tensor:
-    """L(w) @ X for w (B, E) and X (B', V, C), B' in (1, B), as (max(B, B'), V, C)."""
+    """L(w) @ X for w (B, E) and X (B', V, C), batches broadcast (one of them 1 or both
+    equal), as (B'', V, C): an empty batch (B or B' = 0) gives an empty result."""
     with torch.no_grad():
         values = pattern.laplacian_values(w.detach())
+        if 0 in (values.shape[0], X.shape[0]):
+            return X.new_zeros((0, *X.shape[1:]), dtype=torch.promote_types(w.dtype, X.dtype))
         B = max(values.shape[0], X.shape[0])
         out = []
         for b in range(B):
