@@ -161,6 +161,24 @@ def test_wks_is_a_partition_of_unity_in_the_mass_inner_product() -> None:
         tc.wave_kernel_signature(evals, evecs, 10, sigma=0.0)
 
 
+def test_wks_gradient_with_respect_to_given_energies() -> None:
+    """With sigma None the band width follows the given energies (7 (e_max - e_min) / E): it
+    was a float, so a learned energy's gradient missed its share (gradcheck failed), with
+    torch's warning about converting a tensor that requires grad to a scalar."""
+    gen = torch.Generator().manual_seed(0)
+    evals = torch.rand(10, generator=gen, dtype=torch.float64) + 0.1
+    evecs = torch.randn(30, 10, generator=gen, dtype=torch.float64)
+    energies = torch.linspace(-1.5, 0.0, 5, dtype=torch.float64).requires_grad_(True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert torch.autograd.gradcheck(
+            lambda e: tc.wave_kernel_signature(evals, evecs, e), (energies,)
+        )
+        assert torch.autograd.gradcheck(
+            lambda e: tc.wave_kernel_signature(evals, evecs, e, sigma=0.3), (energies,)
+        )
+
+
 def test_null_eigenvalues_are_exact_zeros_and_signatures_refuse_a_null_basis() -> None:
     # two components: their eigenvalues were rounding noise of either sign (1e-14), and the
     # heat kernel signature took them for tiny positive eigenvalues (times of 1e15)
@@ -175,6 +193,9 @@ def test_null_eigenvalues_are_exact_zeros_and_signatures_refuse_a_null_basis() -
         tc.heat_kernel_signature(ops.evals, ops.evecs, 3)
     with pytest.raises(ValueError, match="needs at least one non-zero eigenvalue"):
         tc.wave_kernel_signature(ops.evals, ops.evecs, 3)
+    for signature in (tc.heat_kernel_signature, tc.wave_kernel_signature):  # -L's eigenvalues
+        with pytest.raises(ValueError, match=r"down to -1\.5.*a Laplacian's are >= 0"):
+            signature(-1.5 * torch.ones(2, dtype=torch.float64), ops.evecs, 3)
 
 
 def test_wks_bands_far_from_every_eigenvalue_stay_finite() -> None:

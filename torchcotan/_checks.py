@@ -137,7 +137,8 @@ def check_verts(verts: Any, num_verts: int, n: int, name: str = "verts") -> tupl
         raise TypeError(f"{name} must be a torch.Tensor, got {_describe(verts)}")
     if not verts.is_floating_point():
         raise TypeError(
-            f"{name} must have a floating dtype (float32 or float64), got {verts.dtype}"
+            f"{name} must have a floating dtype (float32 or float64; float16 and bfloat16 are "
+            f"computed in float64 too), got {verts.dtype}"
         )
     check_not_meta(verts, name)
     if verts.ndim not in (2, 3):

@@ -17,6 +17,19 @@ def positive_eigenvalues(evals: Tensor) -> Tensor:
     return evals > tol
 
 
+def _no_positive(evals: Tensor, which: str) -> ValueError:
+    """The error for eigenvalues without a positive one (all zero: a null basis; negative
+    ones: not a positive semi-definite Laplacian's, or a sign convention other than L's)."""
+    text = f"the {which} kernel signature needs at least one non-zero eigenvalue"
+    low = float(evals.detach().min()) if evals.numel() else 0.0
+    if low < 0:
+        text += (
+            f"; got eigenvalues down to {low:.3g}: a Laplacian's are >= 0 here (L positive "
+            "semi-definite, as laplacian_eigs returns them; negate eigenvalues of -L)"
+        )
+    return ValueError(text)
+
+
 def heat_decay(evals: Tensor, t: Tensor) -> Tensor:
     """``exp(-lambda_k t_j)``, (..., k, T) for evals (..., k) and t (T,), with decays below
     ``eps^2`` of the dtype set to zero.
@@ -39,7 +52,7 @@ def default_times(evals: Tensor, count: int) -> Tensor:
     count = value
     pos = evals[positive_eigenvalues(evals)].detach()
     if pos.numel() < 1:
-        raise ValueError("the heat kernel signature needs at least one non-zero eigenvalue")
+        raise _no_positive(evals, "heat")
     lo, hi = 4 * math.log(10) / float(pos.max()), 4 * math.log(10) / float(pos.min())
     return torch.logspace(
         math.log10(lo), math.log10(hi), count, dtype=evals.dtype, device=evals.device
@@ -56,7 +69,7 @@ def default_energies(evals: Tensor, count: int) -> tuple[Tensor, float]:
     count = value
     pos = evals[positive_eigenvalues(evals)].detach()
     if pos.numel() < 1:
-        raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
+        raise _no_positive(evals, "wave")
     lo, hi = float(pos.log().min()), float(pos.log().max())
     energies = torch.linspace(lo, hi, count, dtype=evals.dtype, device=evals.device)
     return energies, (7 * (hi - lo) / count if hi > lo else 1.0)
@@ -147,15 +160,17 @@ def wave_kernel_signature(
 
     Returns:
         (V, E) signatures, differentiable w.r.t. evals and evecs (default energies and band
-        width are computed from the detached evals: constants of the gradient).
+        width are computed from the detached evals: constants of the gradient), and w.r.t.
+        given energies (through the band width too, when sigma is None).
     """
     check_eigenpairs(evals, evecs)
     energies = check_count_or_tensor(energies, "energies")
     pos = positive_eigenvalues(evals)
     if int(pos.sum()) < 1:
-        raise ValueError("the wave kernel signature needs at least one non-zero eigenvalue")
+        raise _no_positive(evals, "wave")
     log_ev = torch.log(evals[pos])
     phi2 = (evecs * evecs)[:, pos]
+    width: float | Tensor
     if isinstance(energies, int):
         e, width = default_energies(evals, energies)
     else:
@@ -164,15 +179,17 @@ def wave_kernel_signature(
             return evecs.new_zeros((evecs.shape[0], 0))
         if not bool(torch.isfinite(e).all()):
             raise ValueError(f"wave kernel energies must be finite, got {e.detach().tolist()}")
-        width = 7 * float(e.max() - e.min()) / e.numel()
+        # a tensor: given energies that are learned get the band width's share of the gradient
+        width = 7 * (e.max() - e.min()) / e.numel()
     if sigma is not None:
         sigma = check_real(sigma, "sigma")
         if not math.isfinite(sigma):
             raise ValueError(f"sigma must be finite and positive, got {sigma}")
     width = width if sigma is None else sigma
-    if width <= 0:
+    size = float(width.detach()) if isinstance(width, Tensor) else width
+    if size <= 0:
         raise ValueError(
-            f"sigma must be positive, got {width}"
+            f"sigma must be positive, got {size}"
             + ("" if sigma is not None else " (from a single energy: give sigma)")
         )
     # the band's exponent less its largest value per energy: the ratio is unchanged, and a band
@@ -181,7 +198,8 @@ def wave_kernel_signature(
     # gives inf - inf for one of 1e-200 (the band then picks the nearest eigenvalue; the sum's
     # factor is kept finite there, where the difference's is 0)
     u = (e[None, :] - log_ev[:, None]).abs()  # (k, E)
-    width = max(width, torch.finfo(u.dtype).tiny)  # 1e-200 is 0 in float32: 0 / 0
+    tiny = torch.finfo(u.dtype).tiny  # 1e-200 is 0 in float32: 0 / 0
+    width = width.clamp_min(tiny) if isinstance(width, Tensor) else max(width, tiny)
     nearest = u.detach().min(0, keepdim=True).values
     total = ((u + nearest) / width).clamp(max=torch.finfo(u.dtype).max)
     g = torch.exp(-0.5 * ((u - nearest) / width) * total)
