@@ -180,6 +180,10 @@ def test_pack_errors() -> None:
         ValueError, match=r"meshes\[1\] has m = 3, n = 3 but meshes\[0\] has m = 3, n = 2"
     ):
         tc.pack([tri, (V3, TET)])
+    with pytest.raises(ValueError, match=r"meshes\[1\]: simplices index out of range"):
+        tc.pack([tri, (tri[0], tri[1] + 1)])
+    with pytest.raises(TypeError, match=r"meshes\[1\]: simplices must have an integer dtype"):
+        tc.pack([tri, (tri[0], tri[1].float())])
 
 
 def test_pattern_assembly_checks_the_value_shapes() -> None:

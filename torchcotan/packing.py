@@ -78,7 +78,10 @@ def pack(meshes: Sequence[tuple[Tensor, Tensor]] | Iterable[tuple[Tensor, Tensor
         v, s = item
         if not isinstance(v, Tensor) or not v.is_floating_point() or v.ndim != 2:
             raise ValueError(f"meshes[{i}] verts must be a floating (V, m) tensor")
-        s = check_simplices(s, v.shape[0])
+        try:
+            s = check_simplices(s, v.shape[0])
+        except (TypeError, ValueError) as err:  # which mesh of the batch: said first
+            raise type(err)(f"meshes[{i}]: {err}") from None
         if verts_list and (
             v.shape[1] != verts_list[0].shape[1] or s.shape[1] != simp_list[0].shape[1]
         ):
