@@ -193,6 +193,12 @@ def test_null_eigenvalues_are_exact_zeros_and_signatures_refuse_a_null_basis() -
         tc.heat_kernel_signature(ops.evals, ops.evecs, 3)
     with pytest.raises(ValueError, match="needs at least one non-zero eigenvalue"):
         tc.wave_kernel_signature(ops.evals, ops.evecs, 3)
+    bad_mass = torch.ones(ops.evecs.shape[0], dtype=torch.float64)
+    bad_mass[0] = -0.5  # the total stays positive
+    with pytest.raises(ValueError, match="mass must hold vertex masses >= 0, got 1 negative"):
+        tc.heat_kernel_signature(
+            torch.tensor([0.0, 2.0], dtype=torch.float64), ops.evecs, 3, mass=bad_mass
+        )
     for signature in (tc.heat_kernel_signature, tc.wave_kernel_signature):  # -L's eigenvalues
         with pytest.raises(ValueError, match=r"down to -1\.5.*a Laplacian's are >= 0"):
             signature(-1.5 * torch.ones(2, dtype=torch.float64), ops.evecs, 3)

@@ -85,6 +85,11 @@ def _total_mass(mass: Tensor, evecs: Tensor) -> Tensor:
         raise ValueError(
             f"mass must be finite with a positive total, got a total of {float(total)}"
         )
+    if bool((mass < 0).any()):
+        raise ValueError(
+            f"mass must hold vertex masses >= 0, got {int((mass < 0).sum())} negative ones "
+            f"(down to {float(mass.min()):.3g})"
+        )
     return total
 
 
