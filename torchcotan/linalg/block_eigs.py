@@ -303,6 +303,7 @@ class _KrylovSchur:
         rng: np.random.Generator,
         null: np.ndarray,
         theta0: float,
+        k: int,
     ) -> None:
         self.n, self.b, self.cap = n, b, cap
         self.mass, self.op, self.rng = mass, op, rng
@@ -317,7 +318,9 @@ class _KrylovSchur:
         self.V[:, c : c + b] = Q
         self.m = self.lo = self.nlock = c
         self.solves = 0
-        self.purified = np.array(null, order="F")  # the locked vectors, purified (see purify)
+        # the locked vectors, purified (see purify), in their order: at most k are ever locked
+        self.purified = np.empty((n, max(k, c)), order="F")
+        self.purified[:, :c] = null
         self.danger = np.arange(c)  # old columns projected against at every step
         self.Vd = np.array(null, order="F")  # their copy, contiguous
 
@@ -420,21 +423,28 @@ class _KrylovSchur:
         res = np.linalg.norm(self.B[:, self.lo : m] @ S[self.lo - a :], axis=0)
         return theta, S, res
 
-    def purify(self, theta: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """The Ritz vectors ``y = V_act s`` for the columns s of S, purified: ``A y / theta``.
+    def purify(self, theta: np.ndarray, S: np.ndarray, out: np.ndarray) -> None:
+        """The Ritz vectors ``y = V_act s`` for the columns s of S, purified: ``A y / theta``,
+        written into ``out`` (n, len(theta)), Fortran-contiguous (a column slice of an F array).
 
         From the relation, ``A y = theta y + Q B s``: one step of inverse iteration for free, as
         ARPACK's shift-invert mode does. It damps what rounding left along eigenvectors of
-        large lambda, which L magnifies in the residual ``L y - lambda M y``. (n, len(theta)).
+        large lambda, which L magnifies in the residual ``L y - lambda M y``.
         """
         a, m = self.nlock, self.m
-        return self._purified(dgemm(alpha=1.0, a=self.V[:, a:m], b=S), theta, S)
+        Y = dgemm(alpha=1.0, a=self.V[:, a:m], b=S, c=out, overwrite_c=True)
+        if Y is not out:  # (scipy copies where out is not Fortran-contiguous float64)
+            out[:] = Y
+        self._purified(out, theta, S)
 
     def _purified(self, Y: np.ndarray, theta: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """``Y + Q B s / theta`` in place for Y = V_act S (n, len(theta)), Fortran-ordered."""
+        """``Y + Q B s / theta`` in place for Y = V_act S (n, len(theta)), Fortran-contiguous."""
         a, m, lo, b = self.nlock, self.m, self.lo, self.b
         coef = (self.B[:, lo:m] @ S[lo - a :]) / theta[None, :]
-        return dgemm(alpha=1.0, a=self.V[:, m : m + b], b=coef, beta=1.0, c=Y, overwrite_c=True)
+        out = dgemm(alpha=1.0, a=self.V[:, m : m + b], b=coef, beta=1.0, c=Y, overwrite_c=True)
+        if out is not Y:
+            Y[:] = out
+        return Y
 
     def restart(
         self, theta: np.ndarray, S: np.ndarray, lock: np.ndarray, keep: int, edge: float
@@ -446,11 +456,11 @@ class _KrylovSchur:
         p, nl = order.size, lock.size
         Snew = np.asfortranarray(S[:, order])
         Bnew = B[:, self.lo : m] @ Snew[self.lo - a :]
-        rotated = dgemm(alpha=1.0, a=V[:, a:m], b=Snew)  # (n, p), Fortran-ordered
+        _rotate_in_place(V, a, m, Snew)  # V[:, a : a + p] = V[:, a:m] Snew
         if nl:  # the locked vectors come first: their purification starts from the rotation
-            fresh = self._purified(rotated[:, :nl].copy(order="F"), theta[lock], S[:, lock])
-            self.purified = np.hstack([self.purified, fresh])
-        V[:, a : a + p] = rotated
+            fresh = self.purified[:, a : a + nl]
+            fresh[:] = V[:, a : a + nl]
+            self._purified(fresh, theta[lock], S[:, lock])  # (Q, columns m .. m + b: intact)
         V[:, a + p : a + p + b] = V[:, m : m + b]
         T[a:, :] = 0.0
         T[:, a:] = 0.0
@@ -460,6 +470,23 @@ class _KrylovSchur:
         B[:, a + nl : a + p] = Bnew[:, nl:]
         self.m, self.nlock, self.lo = a + p, a + nl, a + nl
         self._set_danger(np.flatnonzero(np.diagonal(T)[: self.nlock] > 100.0 * edge))
+
+
+_ROTATION_BLOCK_BYTES = 4 * 2**20
+
+
+def _rotate_in_place(V: np.ndarray, a: int, m: int, S: np.ndarray) -> None:
+    """``V[:, a : a + p] = V[:, a:m] S`` for S (m - a, p), p <= m - a, V Fortran-ordered: by
+    blocks of rows (about 4 MiB of V each), so that the restart needs no (n, p) copy of the
+    rotated basis (at 100k vertices and k = 128, 300 MB)."""
+    n, p = V.shape[0], S.shape[1]
+    rows = max(64, _ROTATION_BLOCK_BYTES // (8 * max(m - a, 1)))
+    out = np.empty((min(rows, n), p), order="F")
+    for r0 in range(0, n, rows):
+        r1 = min(n, r0 + rows)
+        blk = out[: r1 - r0]
+        np.matmul(V[r0:r1, a:m], S, out=blk)
+        V[r0:r1, a : a + p] = blk
 
 
 def block_eigsh(
@@ -612,7 +639,9 @@ def _block_eigsh(
     budget = max_solves if max_solves is not None else 40 * k + 1000
     if b < 1 or mmax < k + 2 * b:
         raise NotConvergedError(f"no room for a basis of {k} + 2 * {b} vectors among n = {n}")
-    ks = _KrylovSchur(n, b, mmax + b, mass, op, np.random.default_rng(seed), null, -1.0 / sigma)
+    ks = _KrylovSchur(
+        n, b, mmax + b, mass, op, np.random.default_rng(seed), null, -1.0 / sigma, k
+    )
     s, exact_left = 1, 2  # the first steps are exact (cheap: the basis is small)
     last: tuple[int, float] | None = None  # (solves, worst relative residual) at the last test
     # the Ritz pairs (an eigh of T, the dearest step on small meshes) are tested at restarts and
@@ -661,7 +690,8 @@ def _block_eigsh(
     locked = pick[pick < a]
     X[:, : locked.size] = ks.purified[:, locked]
     active = pick[pick >= a] - a
-    X[:, locked.size :] = ks.purify(theta[active], S[:, active])
+    ks.purify(theta[active], S[:, active], X[:, locked.size :])
+    del ks  # the basis (n, up to 4 k + 100): not held through the Rayleigh-Ritz step's copies
     # purification moved the vectors by about tol: M-orthonormalise (Cholesky QR) before the
     # Rayleigh-Ritz step with L
     R = _cholesky(X.T @ mass.apply(X))
