@@ -639,9 +639,7 @@ def _block_eigsh(
     budget = max_solves if max_solves is not None else 40 * k + 1000
     if b < 1 or mmax < k + 2 * b:
         raise NotConvergedError(f"no room for a basis of {k} + 2 * {b} vectors among n = {n}")
-    ks = _KrylovSchur(
-        n, b, mmax + b, mass, op, np.random.default_rng(seed), null, -1.0 / sigma, k
-    )
+    ks = _KrylovSchur(n, b, mmax + b, mass, op, np.random.default_rng(seed), null, -1.0 / sigma, k)
     s, exact_left = 1, 2  # the first steps are exact (cheap: the basis is small)
     last: tuple[int, float] | None = None  # (solves, worst relative residual) at the last test
     # the Ritz pairs (an eigh of T, the dearest step on small meshes) are tested at restarts and
