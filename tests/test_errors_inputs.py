@@ -6,6 +6,7 @@ batch asked for outputs per face."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 from pathlib import Path
 
@@ -383,3 +384,55 @@ def test_pictures_cleaning_and_regularizer_arguments(
             packed.simplices,
             vert_to_mesh=packed.vert_to_mesh.tolist(),  # type: ignore[arg-type]
         )
+
+
+# ----------------------------------------------------------------------------- flags and states
+def test_flags_must_be_bools() -> None:
+    """A string flag is truthy: robust="no" gave the robust operators, fused="no" ran fused."""
+    verts, tris = kuhn_mesh(2, k=3, jitter=0.1)
+    for flag, value in (("robust", "no"), ("gradients", "no"), ("gradients", 0)):
+        with pytest.raises(TypeError, match=rf"{flag} must be True or False, got {value!r}"):
+            tc.compute_operators(verts, tris, k=4, **{flag: value})
+    for flag in ("fused", "with_gradient_features", "with_gradient_rotations"):
+        with pytest.raises(TypeError, match=rf"{flag} must be True or False, got 'no'"):
+            tc.nn.DiffusionNet(3, 4, **{flag: "no"})
+    with pytest.raises(TypeError, match="with_rotations must be True or False"):
+        tc.nn.SpatialGradientFeatures(4, with_rotations="yes")
+    net = tc.nn.DiffusionNet(3, 4, fused=np.bool_(False))  # numpy's bools are bools
+    assert net.blocks[0].fused is False
+
+
+def test_bfloat16_positions_are_cached(tmp_path: Path) -> None:
+    # numpy has no bfloat16: the cache key failed with "unsupported ScalarType BFloat16"
+    verts, tris = kuhn_mesh(2, k=4, jitter=0.1)
+    low = verts.to(torch.bfloat16)
+    fresh = tc.compute_operators(low, tris, k=4)
+    first = tc.compute_operators(low, tris, k=4, cache_dir=tmp_path)
+    again = tc.compute_operators(low, tris, k=4, cache_dir=tmp_path)
+    assert len(list(tmp_path.iterdir())) == 1 and first.evals.dtype == torch.bfloat16
+    for name in ("mass", "L_values", "evals", "evecs"):
+        assert torch.equal(getattr(first, name), getattr(fresh, name))
+        assert torch.equal(getattr(again, name), getattr(fresh, name))
+
+
+def test_operator_states_and_fields_must_be_tensors() -> None:
+    verts, tris = kuhn_mesh(2, k=3, jitter=0.1)
+    ops = tc.compute_operators(verts, tris, k=4, kind="full")
+    state = ops.state()
+    with pytest.raises(TypeError, match=r"state's entries must be tensors, got 'mass' \(list\)"):
+        tc.Operators.from_state({**state, "mass": ops.mass.tolist()})  # was a KeyError
+    with pytest.raises(TypeError, match=r"got 'grad_values' \(list\)"):
+        tc.Operators.from_state({**state, "grad_values": [1, 2]})  # was dropped silently
+    assert tc.Operators.from_state({**state, "unknown": 3}).num_verts == ops.num_verts
+    assert ops.mass_values is not None
+    with pytest.raises(TypeError, match=r"Operators\.mass_values must be a floating point"):
+        dataclasses.replace(ops, mass_values=ops.mass_values.long())
+
+
+def test_init_times_beyond_the_parameters_dtype() -> None:
+    # 1e300 passed the float64 check and overflowed in the float32 parameter: the first
+    # forward then blamed the learning rate
+    for t in (1e300, 1e-300):
+        with pytest.raises(ValueError, match="init_time must lie within the range"):
+            tc.nn.LearnedDiffusion(4, init_time=t)
+    assert torch.allclose(tc.nn.LearnedDiffusion(2, init_time=1e30).time, torch.tensor(1e30))

@@ -8,6 +8,7 @@ import operator
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -117,6 +118,15 @@ def check_int(value: Any, name: str) -> int:
         return operator.index(value)
     except TypeError:
         raise TypeError(f"{name} must be an int, got {_describe(value)}") from None
+
+
+def check_bool(value: Any, name: str) -> bool:
+    """A flag as a Python bool: bools and numpy bools are taken; anything else (a string such as
+    "no", which is truthy, an int) raises a TypeError."""
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    got = _describe(value) if isinstance(value, Tensor) else repr(value)
+    raise TypeError(f"{name} must be True or False, got {got}")
 
 
 def widest_float(device: torch.device) -> torch.dtype:

@@ -116,6 +116,18 @@ class Operators:
             raise ValueError(
                 f"state lacks {missing}: Operators.from_state needs the dict of Operators.state()"
             )
+        # every known entry but num_verts is a tensor or (an optional one) None: a list was
+        # dropped below (a KeyError, or an optional field silently lost)
+        bad = [
+            f"{k!r} ({type(v).__name__})"
+            for k, v in state.items()
+            if k in (*_STATE_KEYS, *_OPTIONAL)
+            and k not in ("num_verts", "edges")  # (checked by _check_state_edges)
+            and not isinstance(v, Tensor)
+            and not (v is None and k in _OPTIONAL)
+        ]
+        if bad:
+            raise TypeError(f"state's entries must be tensors, got {', '.join(bad)}")
         tensors = {k: v for k, v in state.items() if isinstance(v, Tensor)}
         num_verts = _check_state_edges(state["edges"], state["num_verts"])
         pattern = SparsityPattern.from_edges(tensors["edges"], num_verts)
@@ -181,8 +193,10 @@ def _check_state_edges(edges: Any, num_verts: Any) -> int:
 def _check_operators(ops: Operators) -> None:
     """Shapes, dtypes and devices of an ``Operators`` agree (see its attributes): a mismatch is
     a ValueError here that names the attribute, not a shape error deep in a layer."""
-    for name in ("mass", "L_values", "evals", "evecs"):
+    for name in ("mass", "L_values", "evals", "evecs", "mass_values", "grad_values", "frames"):
         t = getattr(ops, name)
+        if t is None and name in _OPTIONAL:
+            continue
         if not isinstance(t, Tensor) or not t.is_floating_point():
             got = t.dtype if isinstance(t, Tensor) else type(t).__name__
             raise TypeError(f"Operators.{name} must be a floating point tensor, got {got}")

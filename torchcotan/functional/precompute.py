@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from torch import Tensor
 
-from .._checks import check_int, check_mass_kind, check_simplices
+from .._checks import check_bool, check_int, check_mass_kind, check_simplices
 from ..linalg.pattern import SparsityPattern
 from ..operators import Operators
 from ..simplex_mesh import SimplexMesh
@@ -63,7 +63,8 @@ def _cache_key(
     ):
         h.update(part.encode())
         h.update(b"\0")
-    h.update(verts.detach().cpu().contiguous().numpy().tobytes())
+    # the raw bytes (a uint8 view: numpy has no bfloat16; the same bytes for other dtypes)
+    h.update(verts.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes())
     h.update(simplices.detach().cpu().to(torch.int64).contiguous().numpy().tobytes())
     return h.hexdigest()
 
@@ -125,6 +126,7 @@ def compute_operators(
             f"{tuple(verts.shape)}"
         )
     k = check_int(k, "k")
+    gradients, robust = check_bool(gradients, "gradients"), check_bool(robust, "robust")
     if simplices.shape[0] == 0:
         raise ValueError(
             f"simplices must hold at least one simplex, got shape {tuple(simplices.shape)}: a "

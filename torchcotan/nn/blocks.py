@@ -15,6 +15,7 @@ from .._checks import (
     as_int,
     as_positive_ints,
     as_real,
+    check_bool,
     check_finite,
     check_floating,
     check_like_params,
@@ -112,6 +113,9 @@ class DiffusionNetBlock(nn.Module):
         if not 0.0 <= p < 1.0:
             raise ValueError(f"dropout must be a bool or a probability in [0, 1), got {dropout!r}")
         self.C_width, self.mlp_hidden_dims, self.dropout = C_width, hidden, p
+        fused = check_bool(fused, "fused")
+        with_gradient_features = check_bool(with_gradient_features, "with_gradient_features")
+        with_gradient_rotations = check_bool(with_gradient_rotations, "with_gradient_rotations")
         self.fused = fused
         self.diffusion = LearnedDiffusion(C_width, method=diffusion_method, init_time=init_time)
         self.gradient_features = (

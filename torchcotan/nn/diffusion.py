@@ -61,7 +61,15 @@ class LearnedDiffusion(nn.Module):
         if not bool((times > 0).all() & times.isfinite().all()):
             raise ValueError(f"init_time must be positive and finite, got {given.tolist()}")
         self.channels, self.method = channels, method
-        self.log_time = nn.Parameter(times.log().to(torch.get_default_dtype()).clone())
+        log_time = times.log().to(torch.get_default_dtype())
+        if not bool(log_time.exp().isfinite().all() & (log_time.exp() > 0).all()):
+            dtype = torch.get_default_dtype()
+            raise ValueError(
+                f"init_time must lie within the range of the parameters' dtype {dtype} "
+                f"({torch.finfo(dtype).tiny:.3g} to {torch.finfo(dtype).max:.3g}), got "
+                f"{given.tolist() if given.ndim else float(given)}"
+            )
+        self.log_time = nn.Parameter(log_time.clone())
 
     @property
     def time(self) -> Tensor:

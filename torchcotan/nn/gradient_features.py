@@ -11,7 +11,7 @@ from torch.autograd.function import FunctionCtx
 
 from .. import _backend
 from .._autograd import differentiable_once
-from .._checks import as_int, check_floating, check_like_params
+from .._checks import as_int, check_bool, check_floating, check_like_params
 from .._checks import check_finite as _check_finite
 
 
@@ -48,6 +48,10 @@ class SpatialGradientFeatures(nn.Module):
         if value is None or value < 1:
             raise ValueError(f"channels must be a positive int, got {channels!r}")
         channels = value
+        with_rotations, fused = (
+            check_bool(with_rotations, "with_rotations"),
+            check_bool(fused, "fused"),
+        )
         self.channels, self.with_rotations, self.fused = channels, with_rotations, fused
         self.A_re = nn.Linear(channels, channels, bias=False)
         self.A_im = nn.Linear(channels, channels, bias=False) if with_rotations else None
