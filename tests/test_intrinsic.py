@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from conftest import dense, embed, kuhn_mesh, load
@@ -104,3 +106,49 @@ def test_thin_simplices_keep_their_intrinsic_weights(n: int, backend: str) -> No
     torch.testing.assert_close(vol_i, vol, rtol=1e-2, atol=0.0)
     w, w_i = mesh.cotan_weights(verts), mesh.cotan_weights_intrinsic(sq)
     torch.testing.assert_close(w_i, w, rtol=1e-2, atol=1e-6 * float(w.abs().max()))
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_both_backends_judge_near_flat_tetrahedra_alike(dtype: torch.dtype) -> None:
+    """Flat tets on thin triangles and nearly flat ones: the same simplices are degenerate by
+    their lengths on both backends (the torch twin once used |y| in its back substitution and
+    disagreed on 72 of 20,000 float32 tets)."""
+    gen = torch.Generator().manual_seed(3)
+    P = torch.randn(3000, 4, 3, generator=gen, dtype=torch.float64)
+    kind = torch.arange(3000) % 3
+    P[kind == 0, :, 2] = 0.0
+    stretch = torch.rand(3000, generator=gen, dtype=torch.float64)[:, None] * 1.5 + 0.5
+    wobble = 10.0 ** (-4 + 3 * torch.rand(3000, 1, generator=gen, dtype=torch.float64))
+    thin = (
+        P[:, 0, :2]
+        + stretch * (P[:, 1, :2] - P[:, 0, :2])
+        + wobble * torch.randn(3000, 2, generator=gen, dtype=torch.float64)
+    )
+    P[kind == 0, 2, :2] = thin[kind == 0]
+    P[kind == 1, :, 2] *= 10.0 ** (-5 + 4 * torch.rand(1000, 1, generator=gen, dtype=torch.float64))
+    mesh = tc.SimplexMesh(torch.arange(12000).reshape(3000, 4))
+    sq = mesh.squared_edge_lengths(P.reshape(-1, 3).to(dtype))
+    zero = {}
+    for backend in ("numba", "torch"):
+        with tc.use_backend(backend):
+            zero[backend] = mesh.simplex_volumes_intrinsic(sq) == 0
+    assert torch.equal(zero["numba"], zero["torch"])
+    assert bool(zero["numba"][kind == 0].all())  # every flat one
+
+
+def test_float32_tetrahedra_on_thin_bases_keep_their_weights(backend: str) -> None:
+    """Apex 0.3 to 1 above a triangle with a 0.01 rad angle: valid, and their float32 lengths
+    say so (a bound that took the lengths' rounding as independent for each Gram entry zeroed
+    8% of them, the old rule 0.65%)."""
+    gen = torch.Generator().manual_seed(4)
+    count, angle = 2000, 0.01
+    P = torch.zeros(count, 4, 3, dtype=torch.float64)
+    P[:, 1, 0] = 1.0
+    r = 0.5 + torch.rand(count, generator=gen, dtype=torch.float64)
+    P[:, 2, 0], P[:, 2, 1] = r * math.cos(angle), r * math.sin(angle)
+    P[:, 3, :2] = 2 * torch.rand(count, 2, generator=gen, dtype=torch.float64) - 1
+    P[:, 3, 2] = 0.3 + 0.7 * torch.rand(count, generator=gen, dtype=torch.float64)
+    Q, _ = torch.linalg.qr(torch.randn(count, 3, 3, generator=gen, dtype=torch.float64))
+    mesh = tc.SimplexMesh(torch.arange(4 * count).reshape(count, 4))
+    sq = mesh.squared_edge_lengths((P @ Q).reshape(-1, 3).float())
+    assert int((mesh.simplex_volumes_intrinsic(sq) == 0).sum()) <= count // 200

@@ -140,7 +140,7 @@ def _read_mesh(p: Path, dtype: torch.dtype) -> MeshFile:
     if not p.is_file():
         raise FileNotFoundError(f"mesh file not found: {str(p)!r}")
     suffix = p.suffix.lower()
-    if p.stat().st_size == 0:
+    if p.stat().st_size == 0 and suffix in MESH_SUFFIXES:  # (others: the supported suffixes)
         raise _cannot_parse(p, "the file is empty (0 bytes)")
     # the readers' own warnings (trimesh casting NaN positions) would only precede our errors
     with warnings.catch_warnings():
@@ -606,8 +606,8 @@ def save_mesh(
             data: ``.vtu``, ``.vtk``, ``.ply`` or ``.xdmf`` (``.ply`` stores scalars,
             so a (V, C) field becomes C columns ``name_0 .. name_{C-1}``).
         verts: (V, m) positions; simplices: (S, n + 1) with n = 1, 2 or 3. With m < 3 every
-            format but ``.mesh`` and ``.inp`` (which store m) writes the missing coordinates as
-            zeros: such a file reads back as (V, 3) positions.
+            format but ``.mesh``, ``.inp`` and ``.xdmf`` (which store m) writes the missing
+            coordinates as zeros: such a file reads back as (V, 3) positions.
         fields: ``{name: (V,) or (V, C) array}``.
 
     Raises:

@@ -88,10 +88,10 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
     (a squared height clearly negative: the Cayley-Menger / triangle inequalities fail).
 
     The pivot ``acc`` is the squared height of vertex j + 1 over the earlier edges; it counts
-    as zero (degenerate) up to ``4 tol eta_j`` (``_height_noise``): the squared lengths carry
-    rounding of relative size tol, which the Schur complement amplifies by the coordinates of
-    e_j along the earlier edges (a flat tetrahedron on a thin triangle: measured against
-    ``16 tol |e_j|^2`` alone, its noise passed for a height, and its weights were 1e6).
+    as zero (degenerate) up to its rounding (``_pivot_noise``): the squared lengths' relative
+    rounding tol and the float64 arithmetic's, amplified by the coordinates of e_j along the
+    earlier edges (a flat tetrahedron on a thin triangle: measured against ``16 tol |e_j|^2``
+    alone, its noise passed for a height, and its weights were 1e6).
     """
     n = R.shape[0]
     sqrtdet = 1.0
@@ -110,7 +110,7 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
             if i < j:
                 R[i, j] = acc / R[i, i] if R[i, i] > 0.0 else 0.0
             else:
-                noise = 4.0 * tol * _height_noise(sq, pair_index, R, j, gjj)
+                noise = _pivot_noise(sq, pair_index, R, j, gjj, tol)
                 if acc < -max(neg_tol * gjj, noise):
                     return 0.0, _INVALID
                 if acc <= noise or gjj <= 0.0:
@@ -124,41 +124,57 @@ def _cholesky_from_sq_lengths(sq, pair_index, R, tol) -> tuple[float, np.int8]: 
     return sqrtdet, status
 
 
+_EPS64 = float(np.finfo(np.float64).eps)
+
+
 @nb.njit(cache=True, inline="always", error_model="numpy")
-def _height_noise(sq, pair_index, R, j, gjj) -> float:  # type: ignore[no-untyped-def]
-    """How far rounding of the squared lengths can move pivot j of ``_cholesky_from_sq_lengths``
-    (the squared height of e_j over e_0 .. e_{j-1}), in units of their relative rounding:
+def _pivot_noise(sq, pair_index, R, j, gjj, tol) -> float:  # type: ignore[no-untyped-def]
+    """How far rounding can move pivot j of ``_cholesky_from_sq_lengths``, the squared height
+    of vertex j + 1 over vertices 0 .. j: ``4 tol eta_c + 32 eps64 eta_u``.
 
-        eta_j = |e_j|^2 + 2 sum_a |y_a| M_aj^2 + sum_ab |y_a| |y_b| M_ab^2,
-
-    y the coordinates of e_j along the earlier edges (``R_j y = R[:j, j]``, R_j the leading
-    j x j block) and ``M_ab = max(|e_a|, |e_b|)``: the first-order change of the Schur complement
-    ``G_jj - g^T G_j^{-1} g`` when every Gram entry ``G_ab`` moves by its rounding, at most
-    about ``M_ab^2`` times the lengths' (a flat simplex's computed pivot stayed within 1.7 eps
-    eta_j in 12,000 random and grid cases, and up to 1e6 eps |e_j|^2 on thin earlier pivots).
-    ``|e_j|^2`` where an earlier pivot is zero (the simplex is degenerate then anyway). y is
-    kept in R's zero lower triangle, row j, and cleared."""
+    With y the coordinates of e_j along the earlier edges (``R_j y = R[:j, j]``, R_j the
+    leading j x j block), the height is the affine combination ``sum_v c_v p_v`` with
+    ``c_{j+1} = 1``, ``c_{a+1} = -y_a``, ``c_0 = sum_a y_a - 1`` (summing to 0), whose squared
+    length is ``-1/2 sum_vw c_v c_w l_vw^2``: a relative rounding tol of the squared lengths
+    moves it by at most ``tol eta_c``, ``eta_c = sum_{v<w} |c_v c_w| l_vw^2``. The float64
+    arithmetic rounds every Gram entry ``G_ab = (l_0a^2 + l_0b^2 - l_ab^2) / 2`` apart, by
+    about ``eps64 M_ab^2`` (M_ab the longer of e_a, e_b): first order ``eps64 eta_u``,
+    ``eta_u = |e_j|^2 + 2 sum_a |y_a| M_aj^2 + sum_ab |y_a| |y_b| M_ab^2``. (A flat simplex's
+    computed pivot stayed within 1.7 eps64 eta_u of zero for float64 input, in 12,000 random
+    and grid cases; measured against ``16 tol |e_j|^2`` alone, as before, the noise on a thin
+    earlier pivot passed for a height, and the weights of a flat tetrahedron were 1e6.)
+    ``4 tol + 32 eps64`` times ``|e_j|^2`` where an earlier pivot is zero (the simplex is
+    degenerate then anyway). y is kept in R's zero lower triangle, row j, and cleared.
+    """
     if j == 0 or gjj <= 0.0:
-        return gjj
+        return (4.0 * tol + 32.0 * _EPS64) * gjj
     for a in range(j - 1, -1, -1):
         if R[a, a] <= 0.0:
             for c in range(j):
                 R[j, c] = 0.0
-            return gjj
+            return (4.0 * tol + 32.0 * _EPS64) * gjj
         acc = R[a, j]
         for b in range(a + 1, j):
             acc -= R[a, b] * R[j, b]
         R[j, a] = acc / R[a, a]
-    eta = gjj
+    eta_u = gjj
+    c0 = -1.0
     for a in range(j):
-        la = max(sq[pair_index[0, a + 1]], gjj)
-        eta += 2.0 * abs(R[j, a]) * la
+        ya = abs(R[j, a])
+        c0 += R[j, a]
+        eta_u += 2.0 * ya * max(sq[pair_index[0, a + 1]], gjj)
         for b in range(j):
-            lab = max(sq[pair_index[0, a + 1]], sq[pair_index[0, b + 1]])
-            eta += abs(R[j, a]) * abs(R[j, b]) * lab
+            eta_u += ya * abs(R[j, b]) * max(sq[pair_index[0, a + 1]], sq[pair_index[0, b + 1]])
+    # eta_c over the vertex pairs: vertex 0 (c0), a + 1 (-y_a), j + 1 (1)
+    eta_c = abs(c0) * sq[pair_index[0, j + 1]]
+    for a in range(j):
+        ya = abs(R[j, a])
+        eta_c += abs(c0) * ya * sq[pair_index[0, a + 1]] + ya * sq[pair_index[a + 1, j + 1]]
+        for b in range(a + 1, j):
+            eta_c += ya * abs(R[j, b]) * sq[pair_index[a + 1, b + 1]]
     for a in range(j):
         R[j, a] = 0.0
-    return eta
+    return 4.0 * tol * eta_c + 32.0 * _EPS64 * eta_u
 
 
 @nb.njit(cache=True, inline="always", error_model="numpy")

@@ -147,28 +147,39 @@ def _local_volumes_backward(verts: Tensor, simplices: Tensor, tol: float, volbar
     return pbar.to(verts.dtype)
 
 
-def _height_noise(
-    sq: Tensor, pidx: tuple[tuple[int, ...], ...], R: Tensor, j: int, gjj: Tensor
+_EPS64 = torch.finfo(torch.float64).eps
+
+
+def _pivot_noise(
+    sq: Tensor, pidx: tuple[tuple[int, ...], ...], R: Tensor, j: int, gjj: Tensor, tol: float
 ) -> Tensor:
-    """The numba kernel's ``_height_noise`` for every simplex: ``eta_j = |e_j|^2 + 2 sum_a
-    |y_a| M_aj^2 + sum_ab |y_a| |y_b| M_ab^2``, y solving ``R[:j, :j] y = R[:j, j]``, M_ab the
-    longer of e_a, e_b (``|e_j|^2`` where an earlier pivot is zero)."""
+    """The numba kernel's ``_pivot_noise`` for every simplex: ``4 tol eta_c + 32 eps64 eta_u``
+    (the squared lengths' rounding along the height's affine combination, and the float64
+    arithmetic's along the Gram entries), y solving ``R[:j, :j] y = R[:j, j]``."""
+    base = (4.0 * tol + 32.0 * _EPS64) * gjj
     if j == 0:
-        return gjj
+        return base
     usable = (gjj > 0) & (torch.diagonal(R[..., :j, :j], dim1=-2, dim2=-1) > 0).all(-1)
-    y: list[Tensor] = [gjj.new_zeros(())] * j
+    y: list[Tensor] = [gjj.new_zeros(())] * j  # signed: the back substitution needs the signs
     for a in range(j - 1, -1, -1):
         acc = R[..., a, j]
         for b in range(a + 1, j):
             acc = acc - R[..., a, b] * y[b]
-        y[a] = torch.where(usable, acc / R[..., a, a].clamp_min(1e-300), 0.0).abs()
+        y[a] = torch.where(usable, acc / R[..., a, a].clamp_min(1e-300), 0.0)
+    ya = [t.abs() for t in y]
     lengths = [sq[..., pidx[0][a + 1]] for a in range(j)]
-    eta = gjj
+    eta_u = gjj
     for a in range(j):
-        eta = eta + 2.0 * y[a] * torch.maximum(lengths[a], gjj)
+        eta_u = eta_u + 2.0 * ya[a] * torch.maximum(lengths[a], gjj)
         for b in range(j):
-            eta = eta + y[a] * y[b] * torch.maximum(lengths[a], lengths[b])
-    return torch.where(usable, eta, gjj)
+            eta_u = eta_u + ya[a] * ya[b] * torch.maximum(lengths[a], lengths[b])
+    c0 = (sum(y, gjj.new_zeros(())) - 1.0).abs()
+    eta_c = c0 * sq[..., pidx[0][j + 1]]
+    for a in range(j):
+        eta_c = eta_c + c0 * ya[a] * lengths[a] + ya[a] * sq[..., pidx[a + 1][j + 1]]
+        for b in range(a + 1, j):
+            eta_c = eta_c + ya[a] * ya[b] * sq[..., pidx[a + 1][b + 1]]
+    return torch.where(usable, 4.0 * tol * eta_c + 32.0 * _EPS64 * eta_u, base)
 
 
 def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -192,7 +203,7 @@ def _cholesky_from_sq_lengths(sq: Tensor, n: int, tol: float) -> tuple[Tensor, T
                 rii = R[..., i, i]
                 R[..., i, j] = torch.where(rii > 0, acc / rii.clamp_min(1e-300), 0.0)
             else:
-                noise = 4.0 * tol * _height_noise(sq, pidx, R, j, gjj)
+                noise = _pivot_noise(sq, pidx, R, j, gjj, tol)
                 bad = acc < -torch.maximum(neg_tol * gjj, noise)
                 flat = (acc <= noise) | (gjj <= 0)
                 status = torch.where(bad, 2, torch.where(flat & (status == 0), 1, status)).to(

@@ -62,7 +62,8 @@ class LearnedDiffusion(nn.Module):
             raise ValueError(f"init_time must be positive and finite, got {given.tolist()}")
         self.channels, self.method = channels, method
         log_time = times.log().to(torch.get_default_dtype())
-        if not bool(log_time.exp().isfinite().all() & (log_time.exp() > 0).all()):
+        info = torch.finfo(log_time.dtype)
+        if not bool(((log_time.exp() >= info.tiny) & (log_time.exp() <= info.max)).all()):
             dtype = torch.get_default_dtype()
             raise ValueError(
                 f"init_time must lie within the range of the parameters' dtype {dtype} "
