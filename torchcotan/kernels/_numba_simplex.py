@@ -148,6 +148,15 @@ def _pivot_noise(sq, pair_index, R, j, gjj, tol) -> float:  # type: ignore[no-un
     """
     if j == 0 or gjj <= 0.0:
         return (4.0 * tol + 32.0 * _EPS64) * gjj
+    if j == 1:  # the second pivot of every simplex (a triangle's only other): the sums unrolled
+        if R[0, 0] <= 0.0:
+            return (4.0 * tol + 32.0 * _EPS64) * gjj
+        y = R[0, 1] / R[0, 0]
+        l01, l12 = sq[pair_index[0, 1]], sq[pair_index[1, 2]]
+        c0 = abs(y - 1.0)
+        eta_u = gjj + 2.0 * abs(y) * max(l01, gjj) + y * y * l01
+        eta_c = c0 * gjj + c0 * abs(y) * l01 + abs(y) * l12
+        return 4.0 * tol * eta_c + 32.0 * _EPS64 * eta_u
     for a in range(j - 1, -1, -1):
         if R[a, a] <= 0.0:
             for c in range(j):
