@@ -32,6 +32,17 @@ def _obj(verts: np.ndarray, faces: list[list[int]]) -> str:
     return "\n".join(rows) + "\n"
 
 
+def _write_triangles(path: Path, faces: list[list[int]]) -> None:
+    """The unit square's vertices with these faces, as listed: OFF and OBJ written here (a
+    face as given), other suffixes through save_mesh."""
+    if path.suffix == ".off":
+        path.write_text(_off(SQUARE, faces))
+    elif path.suffix == ".obj":
+        path.write_text(_obj(SQUARE, faces))
+    else:
+        save_mesh(path, torch.from_numpy(SQUARE), torch.tensor(faces))
+
+
 @pytest.fixture
 def no_warnings():  # type: ignore[no-untyped-def]
     """Fail if any warning at all escapes the block."""
@@ -196,12 +207,7 @@ def test_lower_dimensional_cells_are_still_ignored(tmp_path: Path) -> None:
 def test_duplicate_faces_warn_and_are_counted(tmp_path: Path, suffix: str) -> None:
     faces = np.array([[0, 1, 2], [0, 2, 3], [2, 0, 1], [3, 2, 0], [1, 2, 0]])  # 3 repeats
     path = tmp_path / f"twice{suffix}"
-    if suffix == ".off":
-        path.write_text(_off(SQUARE, faces.tolist()))
-    elif suffix == ".obj":
-        path.write_text(_obj(SQUARE, faces.tolist()))
-    else:
-        save_mesh(path, torch.from_numpy(SQUARE), torch.from_numpy(faces))
+    _write_triangles(path, faces.tolist())
     expected = len(faces) - len(np.unique(np.sort(faces, axis=1), axis=0))
     with pytest.warns(
         MeshFileWarning, match=rf"twice\{suffix}' lists {expected} duplicate simplices"
@@ -223,12 +229,7 @@ def test_duplicate_tetrahedra(tmp_path: Path) -> None:
 def test_simplices_repeating_a_vertex_warn_and_are_counted(tmp_path: Path, suffix: str) -> None:
     faces = [[0, 1, 2], [0, 2, 3], [1, 1, 2], [3, 0, 3]]  # the last two repeat a corner
     path = tmp_path / f"corner{suffix}"
-    if suffix == ".off":
-        path.write_text(_off(SQUARE, faces))
-    elif suffix == ".obj":
-        path.write_text(_obj(SQUARE, faces))
-    else:
-        save_mesh(path, torch.from_numpy(SQUARE), torch.tensor(faces))
+    _write_triangles(path, faces)
     with pytest.warns(MeshFileWarning, match=rf"corner\{suffix}' lists 2 simplices that repeat"):
         m = read_mesh(path)
     assert m.repeated_corners == 2 and "2 simplices repeating a vertex" in m.report
