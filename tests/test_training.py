@@ -74,6 +74,10 @@ def _worker(rank: int, world: int, store: str, results: str) -> None:
     gathered = [torch.zeros_like(grads) for _ in range(world)]
     dist.all_gather(gathered, grads)
     torch.save({"losses": losses, "grads": gathered}, os.path.join(results, f"{rank}.pt"))
+    # both ranks done before either tears down: a rank that destroyed the group and exited
+    # while the other's gloo thread still talked to it aborted that process (SIGABRT,
+    # "terminate called without an active exception", once in a full run on a busy machine)
+    dist.barrier()
     dist.destroy_process_group()
 
 
