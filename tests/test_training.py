@@ -76,7 +76,7 @@ def _worker(rank: int, world: int, store: str, results: str) -> None:
     torch.save({"losses": losses, "grads": gathered}, os.path.join(results, f"{rank}.pt"))
     # both ranks done before either tears down: a rank that destroyed the group and exited
     # while the other's gloo thread still talked to it aborted that process (SIGABRT,
-    # "terminate called without an active exception", once in a full run on a busy machine)
+    # "terminate called without an active exception", once in a full test run)
     dist.barrier()
     dist.destroy_process_group()
 
