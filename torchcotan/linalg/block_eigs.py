@@ -432,18 +432,14 @@ class _KrylovSchur:
         large lambda, which L magnifies in the residual ``L y - lambda M y``.
         """
         a, m = self.nlock, self.m
-        Y = dgemm(alpha=1.0, a=self.V[:, a:m], b=S, c=out, overwrite_c=True)
-        if Y is not out:  # (scipy copies where out is not Fortran-contiguous float64)
-            out[:] = Y
+        _gemm_into(out, self.V[:, a:m], S, beta=0.0)
         self._purified(out, theta, S)
 
     def _purified(self, Y: np.ndarray, theta: np.ndarray, S: np.ndarray) -> np.ndarray:
         """``Y + Q B s / theta`` in place for Y = V_act S (n, len(theta)), Fortran-contiguous."""
         a, m, lo, b = self.nlock, self.m, self.lo, self.b
         coef = (self.B[:, lo:m] @ S[lo - a :]) / theta[None, :]
-        out = dgemm(alpha=1.0, a=self.V[:, m : m + b], b=coef, beta=1.0, c=Y, overwrite_c=True)
-        if out is not Y:
-            Y[:] = out
+        _gemm_into(Y, self.V[:, m : m + b], coef, beta=1.0)
         return Y
 
     def restart(
@@ -470,6 +466,14 @@ class _KrylovSchur:
         B[:, a + nl : a + p] = Bnew[:, nl:]
         self.m, self.nlock, self.lo = a + p, a + nl, a + nl
         self._set_danger(np.flatnonzero(np.diagonal(T)[: self.nlock] > 100.0 * edge))
+
+
+def _gemm_into(C: np.ndarray, A: np.ndarray, B: np.ndarray, beta: float) -> None:
+    """``C = A B + beta C`` in place (C a Fortran-contiguous float64 array or column slice of
+    one; scipy's dgemm returns a copy otherwise, written back)."""
+    out = dgemm(alpha=1.0, a=A, b=B, beta=beta, c=C, overwrite_c=True)
+    if out is not C:
+        C[:] = out
 
 
 _ROTATION_BLOCK_BYTES = 4 * 2**20

@@ -52,6 +52,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     )
 
 
+def labels_path(given: str | None, data_dir: str) -> str | Path:
+    """``--labels`` as given, or by default the data folder's labels.csv (an absolute path: a
+    labels.csv in the current folder is not the data's)."""
+    return given if given is not None else Path(data_dir).absolute() / "labels.csv"
+
+
 def add_config_options(p: argparse.ArgumentParser, config_class: type = Config) -> None:
     """One option per field of a config dataclass, ``--no-X`` for the booleans."""
     defaults = config_class()
@@ -105,10 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run a command; errors in the inputs print a message and return 2."""
     args = build_parser().parse_args(argv)
     common = {
-        # the default is the data folder's file, not one of that name in the current folder
-        "labels": args.labels
-        if args.labels is not None
-        else Path(args.data_dir).absolute() / "labels.csv",
+        "labels": labels_path(args.labels, args.data_dir),
         "cache": args.cache,
         "use_cache": not args.no_cache,
         "categories": args.categories.split(",") if args.categories else None,

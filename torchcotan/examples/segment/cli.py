@@ -6,9 +6,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 from dataclasses import fields
-from pathlib import Path
 
-from ..classify.cli import add_config_options
+from ..classify.cli import add_config_options, labels_path
 from .config import SegConfig
 from .evaluation import evaluate
 from .training import train
@@ -80,10 +79,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run a command; errors in the inputs print a message and return 2."""
     args = build_parser().parse_args(argv)
     common = {
-        # the default is the data folder's file, not one of that name in the current folder
-        "labels": args.labels
-        if args.labels is not None
-        else Path(args.mesh_dir).absolute() / "labels.csv",
+        "labels": labels_path(args.labels, args.mesh_dir),
         "seg_dir": args.seg,
         "cache": args.cache,
         "use_cache": not args.no_cache,
